@@ -108,7 +108,7 @@ def simulate(
     K = lqr_gain(system, xstar, qv)
     steps = static_gain_steps(system)
     result = run(
-        steps.first, x0, xstar, K.ravel(order="F"), system.dyn.nominal_params,
+        steps, x0, xstar, K.ravel(order="F"), system.dyn.nominal_params,
         cfg.sim, system.tau_max,
     )
     _print_values(result.summary(), as_json)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from . import care
+
 from .dynamics import System
 from .errors import ConfigError
 
@@ -95,6 +95,8 @@ def static_gain_steps(system: System) -> StepFunctions:
 
 def lqr_gain(system: System, xstar: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Static LQR gain for target ``xstar`` and ``Q = diag(q)`` (linearised at the target)."""
+    from . import care
+
     A, B = system.linearize(np.asarray(xstar, dtype=float))
     R = system.cfg.lqr.r * np.eye(system.n)
     K, _P = care.solve_care(A, B, np.diag(np.asarray(q, dtype=float)), R)

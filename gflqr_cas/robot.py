@@ -30,8 +30,8 @@ _AXES = {
     "JointModelRZ": np.array([0.0, 0.0, 1.0]),
 }
 
-#: The paper's arm, shipped with the package's source tree (models/ at the top level).
-DEFAULT_URDF = Path(__file__).resolve().parent.parent / "models" / "planar2dof.urdf"
+#: The paper's arm: models/planar2dof.urdf, shipped inside the package as data (a symlink in git).
+DEFAULT_URDF = Path(__file__).resolve().parent / "data" / "planar2dof.urdf"
 
 _ERD_PREFIX = "erd:"
 

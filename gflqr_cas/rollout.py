@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Protocol
 
 import casadi as ca
 import numpy as np
@@ -83,8 +84,15 @@ def finish(
     return ts, iac, case_cost(ts, iac, tau_max), var
 
 
+class Steps(Protocol):
+    """A law's step Functions: ``first`` (step 0) and ``rest`` (later steps)."""
+
+    first: ca.Function
+    rest: ca.Function
+
+
 def simulate(
-    step: ca.Function,
+    steps: Steps,
     x0: np.ndarray,
     xstar: np.ndarray,
     ctrl: np.ndarray,
@@ -95,9 +103,9 @@ def simulate(
     *,
     keep_trajectory: bool = True,
 ) -> RolloutResult:
-    """Run one closed loop with a step Function of the controller module.
+    """Run one closed loop with the step Functions of a law (see :mod:`gflqr_cas.controller`).
 
-    ``step(x, xstar, ctrl, plant, mem) -> (x_next, tau, mem_next, ok, aux)`` is one
+    Each step ``step(x, xstar, ctrl, plant, mem) -> (x_next, tau, mem_next, ok, aux)`` is one
     control period: the law computes and saturates ``tau`` and RK4 advances the
     plant. ``mem`` carries controller memory between steps (the previous Riccati
     solution for GF-LQR warm starts), ``ok`` is 0 when the law failed (Riccati did
@@ -105,7 +113,7 @@ def simulate(
     """
     x = np.asarray(x0, dtype=float).copy()
     xs = np.asarray(xstar, dtype=float)
-    mem = np.zeros(step.size1_in(4)) if memory is None else np.asarray(memory, float)
+    mem = np.zeros(steps.first.size1_in(4)) if memory is None else np.asarray(memory, float)
     states = [x.copy()]
     taus: list[np.ndarray] = []
     auxs: list[np.ndarray] = []
@@ -120,6 +128,7 @@ def simulate(
             break
         if k == sim.max_steps:
             break
+        step = steps.first if k == 0 else steps.rest
         x_next, tau, mem_next, ok, aux = step(x, xs, ctrl, plant, mem)
         if float(ok) == 0.0:
             status = Status.CARE_FAILED

@@ -1,0 +1,1 @@
+../../models/planar2dof.urdf

@@ -1,0 +1,328 @@
+"""Compiled rollout engine: CasADi-generated C for the closed-loop step, batched in C.
+
+The step Functions of :mod:`gflqr_cas.controller` are generated as C, appended to
+``csrc/rollout.c`` (the batch loop with early stopping, IAC, cost and torque
+variance), compiled once with the system C compiler and loaded with ctypes. The
+library is cached under a hash of its source and compiler flags, so a second engine
+for the same law does not recompile. ctypes releases the GIL during the call, so
+batches run on all cores with plain threads; each call has its own buffers.
+
+The evaluation ``map`` stays injectable: :meth:`Engine.run` takes any
+``map(function, chunks)`` (a Dask client's, for instance), and an :class:`Engine`
+pickles as its C source, so a worker compiles (or finds in its own cache) the same
+library.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .config import SimConfig
+from .controller import StepFunctions
+from .errors import ToolchainError
+from .rollout import RolloutResult, Status
+
+#: Flags: optimised, but no fast-math and no FMA contraction, so the compiled engine,
+#: the CasADi VM and the FMU round identically.
+CFLAGS = ("-O3", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+
+_COL_STATUS, _COL_STEPS, _COL_TS, _COL_COST, _COL_IAC = range(5)
+
+_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+
+
+def cache_dir() -> Path:
+    """Where compiled engines live: ``$GFLQR_CAS_CACHE`` or ``~/.cache/gflqr-cas``."""
+    root = os.environ.get("GFLQR_CAS_CACHE")
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "gflqr-cas"
+
+
+def find_compiler() -> str:
+    """The C compiler: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on PATH."""
+    candidates = [os.environ["CC"]] if os.environ.get("CC") else ["cc", "gcc", "clang"]
+    for name in candidates:
+        path = shutil.which(name)
+        if path:
+            return path
+    raise ToolchainError(
+        f"no C compiler found (looked for {', '.join(candidates)}); the compiled engine "
+        "needs one: install gcc (Debian/Ubuntu: apt-get install gcc) or set CC"
+    )
+
+
+def _rename(f: ca.Function, name: str) -> ca.Function:
+    """A copy of an SX Function under another name (codegen names C symbols after it)."""
+    return ca.Function(name, f.sx_in(), f.call(f.sx_in()), f.name_in(), f.name_out())
+
+
+def compile_library(source: str, compiler: str | None = None, flags: Sequence[str] = CFLAGS) -> Path:
+    """Compile ``source`` into a shared library, reusing a cached build of the same source.
+
+    The cache key is the SHA-256 of source, compiler path and flags. Builds are
+    written to a temporary name and renamed, so concurrent builders never see a
+    half-written library.
+    """
+    cc = compiler or find_compiler()
+    key = hashlib.sha256("\0".join([source, cc, *flags]).encode()).hexdigest()[:24]
+    out_dir = cache_dir() / "engine"
+    lib = out_dir / f"gflqr_{key}.so"
+    if lib.is_file():
+        return lib
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+        src = Path(tmp) / "engine.c"
+        src.write_text(source)
+        tmp_lib = Path(tmp) / "engine.so"
+        proc = subprocess.run(
+            [cc, *flags, "-o", str(tmp_lib), str(src), "-lm"],
+            capture_output=True,
+            text=True,
+        )
+        if proc.returncode != 0:
+            raise ToolchainError(
+                f"compiling the rollout engine with {cc} failed:\n{proc.stderr.strip()[:2000]}"
+            )
+        os.replace(tmp_lib, lib)
+    return lib
+
+
+@dataclass
+class BatchResult:
+    """Results of a batch, one row per run (arrays of length ``n_runs``)."""
+
+    status: np.ndarray
+    steps: np.ndarray
+    ts: np.ndarray
+    cost: np.ndarray
+    iac: np.ndarray  # (n_runs, nu)
+    tau_var: np.ndarray  # (n_runs, nu)
+    states: np.ndarray | None = None  # (n_traj, max_steps + 1, nx), NaN after the stop
+    torques: np.ndarray | None = None  # (n_traj, max_steps, nu)
+    aux: np.ndarray | None = None  # (n_traj, max_steps, naux)
+
+    @property
+    def success(self) -> np.ndarray:
+        """Boolean mask of settled runs."""
+        return self.status == Status.SETTLED
+
+    def run(self, i: int) -> RolloutResult:
+        """Run ``i`` as a :class:`RolloutResult` (trajectory included if it was kept)."""
+        n = int(self.steps[i])
+        keep = self.states is not None and i < self.states.shape[0]
+        return RolloutResult(
+            status=Status(int(self.status[i])),
+            steps=n,
+            ts=float(self.ts[i]),
+            iac=self.iac[i].copy(),
+            cost=float(self.cost[i]),
+            tau_var=self.tau_var[i].copy(),
+            states=self.states[i, : n + 1].copy() if keep and self.states is not None else None,
+            torques=self.torques[i, :n].copy() if keep and self.torques is not None else None,
+            extras={"aux": self.aux[i, :n].copy()} if keep and self.aux is not None else {},
+        )
+
+
+def concat(results: Iterable[BatchResult]) -> BatchResult:
+    """Join batch results in order (trajectories are kept from the first chunk only)."""
+    parts = list(results)
+    first = parts[0]
+    return BatchResult(
+        status=np.concatenate([p.status for p in parts]),
+        steps=np.concatenate([p.steps for p in parts]),
+        ts=np.concatenate([p.ts for p in parts]),
+        cost=np.concatenate([p.cost for p in parts]),
+        iac=np.concatenate([p.iac for p in parts]),
+        tau_var=np.concatenate([p.tau_var for p in parts]),
+        states=first.states,
+        torques=first.torques,
+        aux=first.aux,
+    )
+
+
+class Engine:
+    """A compiled law: batches of closed-loop runs in C.
+
+    Parameters
+    ----------
+    steps:
+        The law's step Functions (see :mod:`gflqr_cas.controller`).
+    sim:
+        Simulation settings (dt must be the one the step Functions were built with).
+    tau_max:
+        Torque limits, for the cost.
+    threads:
+        Worker threads for :meth:`run` (default: the machine's cores).
+    """
+
+    def __init__(
+        self,
+        steps: StepFunctions | None,
+        sim: SimConfig,
+        tau_max: np.ndarray,
+        *,
+        threads: int | None = None,
+        source: str | None = None,
+    ) -> None:
+        if source is None:
+            if steps is None:
+                raise ValueError("Engine needs step Functions or generated source")
+            named = StepFunctions(
+                steps.name,
+                _rename(steps.first, "cl_first"),
+                _rename(steps.rest, "cl_rest"),
+                steps.n_ctrl,
+                steps.n_mem,
+                steps.aux_names,
+            )
+            gen = ca.CodeGenerator("gflqr_engine", {"with_header": False})
+            gen.add(named.first)
+            gen.add(named.rest)
+            driver = resources.files("gflqr_cas").joinpath("csrc/rollout.c").read_text()
+            source = gen.dump() + "\n" + driver
+        self.source = source
+        self.sim = sim
+        self.tau_max = np.asarray(tau_max, dtype=float)
+        self.threads = threads or os.cpu_count() or 1
+        self.library_path = compile_library(source)
+        self._load()
+
+    def _load(self) -> None:
+        lib = ctypes.CDLL(str(self.library_path))
+        fn = lib.gf_rollouts
+        fn.restype = ctypes.c_int
+        fn.argtypes = [
+            ctypes.c_long, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P,
+            ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_long,
+            _DOUBLE_P, ctypes.c_long, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P,
+        ]
+        sizes = (ctypes.c_longlong * 6)()
+        lib.gf_sizes(sizes)
+        self.nx, self.nu, self.nctrl, self.nplant, self.nmem, self.naux = (int(s) for s in sizes)
+        self._lib = lib
+        self._fn = fn
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Pickle as source: a worker on another machine compiles it (or hits its cache).
+        return (_engine_from_source, (self.source, self.sim, self.tau_max, self.threads))
+
+    def _check(self, name: str, arr: np.ndarray, width: int, n: int) -> np.ndarray:
+        a = np.ascontiguousarray(arr, dtype=np.float64)
+        if a.ndim == 1:
+            a = np.ascontiguousarray(np.broadcast_to(a, (n, a.size)))
+        if a.shape != (n, width):
+            raise ValueError(f"{name} must have shape ({n}, {width}), got {a.shape}")
+        return a
+
+    def run_chunk(
+        self,
+        x0: np.ndarray,
+        xstar: np.ndarray,
+        ctrl: np.ndarray,
+        plant: np.ndarray,
+        n_traj: int = 0,
+    ) -> BatchResult:
+        """Run one batch in the calling thread (releases the GIL while in C)."""
+        n = int(np.atleast_2d(x0).shape[0])
+        x0a = self._check("x0", x0, self.nx, n)
+        xsa = self._check("xstar", xstar, self.nx, n)
+        ca_ = self._check("ctrl", ctrl, self.nctrl, n)
+        pa = self._check("plant", plant, self.nplant, n)
+        ncol = _COL_IAC + 2 * self.nu
+        out = np.zeros((n, ncol))
+        ms = self.sim.max_steps
+        nt = min(n_traj, n)
+        tx = np.full((max(nt, 1), ms + 1, self.nx), np.nan)
+        tt = np.full((max(nt, 1), ms, self.nu), np.nan)
+        ta = np.full((max(nt, 1), ms, max(self.naux, 1)), np.nan)
+        p = lambda a: a.ctypes.data_as(_DOUBLE_P)  # noqa: E731
+        rc = self._fn(
+            n, p(x0a), p(xsa), p(ca_), p(pa), p(np.ascontiguousarray(self.tau_max)),
+            self.sim.dt, self.sim.t_max, self.sim.tol, ms, p(out), nt, p(tx), p(tt), p(ta),
+        )
+        if rc != 0:
+            raise MemoryError("the rollout engine could not allocate its work buffers")
+        nu = self.nu
+        return BatchResult(
+            status=out[:, _COL_STATUS].astype(np.int8),
+            steps=out[:, _COL_STEPS].astype(np.int32),
+            ts=out[:, _COL_TS].copy(),
+            cost=out[:, _COL_COST].copy(),
+            iac=out[:, _COL_IAC : _COL_IAC + nu].copy(),
+            tau_var=out[:, _COL_IAC + nu : _COL_IAC + 2 * nu].copy(),
+            states=tx[:nt] if nt else None,
+            torques=tt[:nt] if nt else None,
+            aux=ta[:nt, :, : self.naux] if nt else None,
+        )
+
+    def run(
+        self,
+        x0: np.ndarray,
+        xstar: np.ndarray,
+        ctrl: np.ndarray,
+        plant: np.ndarray,
+        *,
+        n_traj: int = 0,
+        chunk: int = 2048,
+        map: Callable[..., Iterable[BatchResult]] | None = None,  # noqa: A002
+    ) -> BatchResult:
+        """Run a batch, split in chunks over threads (or over an injected ``map``).
+
+        Arrays are ``(n_runs, width)``; a 1-D array is broadcast to every run. Results
+        do not depend on the number of threads or chunks: runs are independent.
+        """
+        n = int(np.atleast_2d(x0).shape[0])
+        arrays = [
+            self._check("x0", x0, self.nx, n),
+            self._check("xstar", xstar, self.nx, n),
+            self._check("ctrl", ctrl, self.nctrl, n),
+            self._check("plant", plant, self.nplant, n),
+        ]
+        bounds = list(range(0, n, chunk)) + [n]
+        pieces = [
+            (*(a[lo:hi] for a in arrays), n_traj if lo == 0 else 0)
+            for lo, hi in zip(bounds[:-1], bounds[1:], strict=False)
+        ]
+        if map is not None:
+            return concat(map(_run_piece, [self] * len(pieces), pieces))
+        if self.threads == 1 or len(pieces) == 1:
+            return concat(self.run_chunk(*piece) for piece in pieces)
+        with ThreadPoolExecutor(max_workers=self.threads) as pool:
+            return concat(pool.map(lambda piece: self.run_chunk(*piece), pieces))
+
+
+def _run_piece(engine: Engine, piece: tuple[Any, ...]) -> BatchResult:
+    return engine.run_chunk(*piece)
+
+
+_ENGINES: dict[tuple[str, float, float, float], Engine] = {}
+_ENGINES_LOCK = threading.Lock()
+
+
+def _engine_from_source(
+    source: str, sim: SimConfig, tau_max: np.ndarray, threads: int
+) -> Engine:
+    # One Engine per source and settings in a process: unpickling many chunks reuses it.
+    key = (hashlib.sha256(source.encode()).hexdigest(), sim.dt, sim.t_max, sim.tol)
+    with _ENGINES_LOCK:
+        eng = _ENGINES.get(key)
+        if eng is None:
+            eng = Engine(None, sim, tau_max, threads=threads, source=source)
+            _ENGINES[key] = eng
+        return eng

@@ -1,0 +1,111 @@
+"""The compiled engine against the CasADi reference loop; caching, toolchain, concurrency."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gflqr_cas import engine as engine_mod
+from gflqr_cas.controller import lqr_gain, static_gain_steps
+from gflqr_cas.engine import Engine
+from gflqr_cas.errors import ToolchainError
+from gflqr_cas.rollout import simulate
+from gflqr_cas.scenarios import case_arrays, parameter_draws, training_cases
+
+Q_SETTLING = np.array([100.0, 100.0, 1.0, 1.0])  # settles all 88 cases on the nominal arm
+
+
+@pytest.fixture(scope="module")
+def lqr_setup(system):
+    cases = training_cases()
+    x0, xs = case_arrays(cases)
+    K = np.array([lqr_gain(system, c.xstar, Q_SETTLING).ravel(order="F") for c in cases])
+    steps = static_gain_steps(system)
+    eng = Engine(steps, system.cfg.sim, system.tau_max)
+    return cases, x0, xs, K, steps, eng
+
+
+def _assert_same_as_reference(system, steps, eng, x0, xs, ctrl, plant) -> None:
+    batch = eng.run(x0, xs, ctrl, plant, n_traj=len(x0))
+    for i in range(len(x0)):
+        ref = simulate(steps, x0[i], xs[i], ctrl[i], plant[i], system.cfg.sim, system.tau_max)
+        got = batch.run(i)
+        assert got.steps == ref.steps, f"case {i}: {got.steps} vs {ref.steps} steps"
+        assert got.status == ref.status
+        np.testing.assert_allclose(got.states, ref.states, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got.torques, ref.torques, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got.iac, ref.iac, rtol=1e-12)
+        np.testing.assert_allclose(got.cost, ref.cost, rtol=1e-12)
+        np.testing.assert_allclose(got.tau_var, ref.tau_var, rtol=1e-7, atol=1e-9)
+
+
+def test_static_lqr_matches_reference_loop_on_88_cases(system, lqr_setup) -> None:
+    _cases, x0, xs, K, steps, eng = lqr_setup
+    plant = np.ones((len(x0), 4))
+    _assert_same_as_reference(system, steps, eng, x0, xs, K, plant)
+
+
+def test_static_lqr_matches_reference_with_perturbed_plants(system, lqr_setup) -> None:
+    _cases, x0, xs, K, steps, eng = lqr_setup
+    plant = parameter_draws(len(x0), 0.10, seed=7)
+    _assert_same_as_reference(system, steps, eng, x0, xs, K, plant)
+
+
+def test_results_do_not_depend_on_threads_or_chunks(system, lqr_setup) -> None:
+    _cases, x0, xs, K, steps, _eng = lqr_setup
+    plant = parameter_draws(len(x0), 0.10, seed=3)
+    one = Engine(steps, system.cfg.sim, system.tau_max, threads=1).run(x0, xs, K, plant)
+    two = Engine(steps, system.cfg.sim, system.tau_max, threads=2).run(x0, xs, K, plant, chunk=7)
+    np.testing.assert_array_equal(one.cost, two.cost)
+    np.testing.assert_array_equal(one.steps, two.steps)
+
+
+def test_second_engine_does_not_recompile(system, lqr_setup, monkeypatch) -> None:
+    *_, steps, eng = lqr_setup
+    mtime = Path(eng.library_path).stat().st_mtime_ns
+
+    def no_compiler(*args, **kwargs):
+        raise AssertionError("the compiler was called although the library is cached")
+
+    monkeypatch.setattr(engine_mod.subprocess, "run", no_compiler)
+    again = Engine(steps, system.cfg.sim, system.tau_max)
+    assert again.library_path == eng.library_path
+    assert Path(again.library_path).stat().st_mtime_ns == mtime
+
+
+def test_missing_compiler_is_a_clear_error(system, lqr_setup, monkeypatch, tmp_path) -> None:
+    *_, steps, _eng = lqr_setup
+    monkeypatch.setenv("GFLQR_CAS_CACHE", str(tmp_path))  # empty cache: must compile
+    monkeypatch.setenv("CC", "no-such-compiler-xyz")
+    with pytest.raises(ToolchainError, match="no C compiler found.*install gcc"):
+        Engine(steps, system.cfg.sim, system.tau_max)
+
+
+def test_concurrent_batches_share_no_state(system, lqr_setup) -> None:
+    _cases, x0, xs, K, _steps, eng = lqr_setup
+    plants = [parameter_draws(len(x0), 0.10, seed=s) for s in (11, 12)]
+    alone = [eng.run_chunk(x0, xs, K, p) for p in plants]
+    together: list = [None, None]
+
+    def work(i: int) -> None:
+        for _ in range(5):
+            together[i] = eng.run_chunk(x0, xs, K, plants[i])
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for a, b in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(a.cost, b.cost)
+        np.testing.assert_array_equal(a.steps, b.steps)
+    assert not np.array_equal(alone[0].cost, alone[1].cost)
+
+
+def test_bad_batch_shapes_are_refused(lqr_setup) -> None:
+    _cases, x0, xs, K, _steps, eng = lqr_setup
+    with pytest.raises(ValueError, match=r"ctrl must have shape \(88, 8\)"):
+        eng.run(x0, xs, K[:, :3], np.ones(4))
