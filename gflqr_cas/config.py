@@ -57,6 +57,7 @@ class LqrConfig:
     linearize: str = "target"  # or "state" (state-dependent Riccati)
     q_log10_min: float = -2.0
     q_log10_max: float = 6.0
+    care_tol: float = 1e-8  # largest accepted relative Riccati residual
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,10 @@ import casadi as ca
 import numpy as np
 
 
+from . import care
 from .dynamics import System
 from .errors import ConfigError
+from .fuzzy import TreeShape, tree_outputs
 
 
 @dataclass(frozen=True)
@@ -71,13 +73,26 @@ def _step_function(
 ) -> ca.Function:
     x, xstar, ctrl, plant, mem = syms
     x_next = system.rk4(x, tau, plant)
+    # Common-subexpression elimination: RK4 inlines f four times and the law
+    # repeats the linearisation; merging shared nodes shortens the generated C.
+    outs = ca.cse([x_next, tau, mem_next, ca.SX(ok), aux])
     return ca.Function(
         name,
         [x, xstar, ctrl, plant, mem],
-        [x_next, tau, mem_next, ok, aux],
+        outs,
         ["x", "xstar", "ctrl", "plant", "mem"],
         ["x_next", "tau", "mem_next", "ok", "aux"],
     )
+
+
+def _all_finite(*exprs: ca.SX) -> ca.SX:
+    """1 when every entry is finite, else 0 (NaN fails every comparison)."""
+    big = np.finfo(float).max
+    ok = ca.SX(1)
+    for e in exprs:
+        for i in range(e.numel()):
+            ok = ok * (ca.fabs(e[i]) <= big)
+    return ok
 
 
 def static_gain_steps(system: System) -> StepFunctions:
@@ -88,15 +103,14 @@ def static_gain_steps(system: System) -> StepFunctions:
     K = ca.reshape(ctrl, n, 2 * n)
     u = -K @ (x - xstar)
     tau = saturate(u, system.tau_max, system.cfg.plant.saturate)
-    f = _step_function("lqr_step", syms, system, tau, mem, ca.SX(1), u)
+    f = _step_function("lqr_step", syms, system, tau, mem, _all_finite(x), u)
     names = tuple(f"u{i + 1}" for i in range(n))
     return StepFunctions("lqr", f, f, n * 2 * n, 1, names)
 
 
 def lqr_gain(system: System, xstar: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Static LQR gain for target ``xstar`` and ``Q = diag(q)`` (linearised at the target)."""
-    from . import care
-
+    
     A, B = system.linearize(np.asarray(xstar, dtype=float))
     R = system.cfg.lqr.r * np.eye(system.n)
     K, _P = care.solve_care(A, B, np.diag(np.asarray(q, dtype=float)), R)
@@ -111,3 +125,91 @@ def parse_q(q: np.ndarray | list[float], n_states: int) -> np.ndarray:
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise ConfigError(f"Q weights must be finite and positive, got {arr.tolist()}")
     return arr
+
+
+def _riccati_law(
+    system: System,
+    syms: tuple[ca.SX, ...],
+    q: ca.SX,
+    warm: bool,
+) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
+    """``τ = sat(−K(Q) (x − x*))`` with the Riccati equation solved for this step's ``Q``.
+
+    Returns ``(u, tau, P_vec, K, ok)``: the unsaturated and applied torque, the Riccati
+    solution (the memory the next step warm-starts from), the gain and the success flag.
+    """
+    x, xstar, _ctrl, _plant, mem = syms
+    n = system.n
+    cfg = system.cfg.lqr
+    nominal = ca.DM(system.dyn.nominal_params)
+    # The controller always uses the nominal model, whatever the plant draw is.
+    at = xstar if cfg.linearize == "target" else x
+    A, B = system.lin(at, ca.DM.zeros(n), nominal)
+    Q = ca.diag(q)
+    R = cfg.r * ca.DM.eye(n)
+    if warm:
+        P, K, res = care.care_warm(A, B, Q, R, ca.reshape(mem, 2 * n, 2 * n))
+    else:
+        P, K, res = care.care_cold(A, B, Q, R)
+    u = -K @ (x - xstar)
+    tau = saturate(u, system.tau_max, system.cfg.plant.saturate)
+    ok = _all_finite(x, xstar, u) * (res <= cfg.care_tol)
+    return u, tau, ca.vec(P), K, ok
+
+
+def static_q_steps(system: System) -> StepFunctions:
+    """Static LQR from its weights: ``ctrl = q`` (the diagonal of Q), gain solved in the step.
+
+    With the default target linearisation the gain is constant over a run: the first
+    step solves the Riccati equation (cold) and keeps ``vec(K)`` as memory, later
+    steps apply it, so a run costs one Riccati solve. With ``linearize = "state"``
+    every step re-solves (warm-started), the state-dependent Riccati law with
+    constant weights; the memory is then ``vec(P)``.
+    """
+    n = system.n
+    names = tuple(f"u{i + 1}" for i in range(n))
+    if system.cfg.lqr.linearize == "target":
+        syms = _symbols(system, 2 * n, 4 * n * n)
+        u, tau, _pvec, K, ok = _riccati_law(system, syms, syms[2], warm=False)
+        kvec = ca.vertcat(ca.vec(K), ca.DM.zeros(4 * n * n - 2 * n * n))
+        first = _step_function("lqrq_first", syms, system, tau, kvec, ok, u)
+        syms2 = _symbols(system, 2 * n, 4 * n * n)
+        x2, xstar2, _c2, _p2, mem2 = syms2
+        K2 = ca.reshape(mem2[: 2 * n * n], n, 2 * n)
+        u2 = -K2 @ (x2 - xstar2)
+        tau2 = saturate(u2, system.tau_max, system.cfg.plant.saturate)
+        rest = _step_function("lqrq_rest", syms2, system, tau2, mem2, _all_finite(x2, u2), u2)
+        return StepFunctions("lqr-q", first, rest, 2 * n, 4 * n * n, names)
+    fns = []
+    for warm in (False, True):
+        syms = _symbols(system, 2 * n, 4 * n * n)
+        u, tau, pvec, _K, ok = _riccati_law(system, syms, syms[2], warm)
+        fns.append(_step_function("lqrq_step" + ("_warm" if warm else ""), syms, system, tau, pvec, ok, u))
+    return StepFunctions("lqr-q", fns[0], fns[1], 2 * n, 4 * n * n, names)
+
+
+def gflqr_steps(system: System, shape: TreeShape | None = None) -> StepFunctions:
+    """GF-LQR: the fuzzy tree maps the errors to ``Q`` and the Riccati equation is solved every step.
+
+    ``ctrl`` is the tree's flat parameter vector (:meth:`TreeParams.to_vector`). The
+    step's ``aux`` output is ``[bid_1..n, q_1..2n, u_1..n]`` (bids, Q weights and the
+    unsaturated torque), the explanation of each control decision.
+    """
+    shape = shape or TreeShape()
+    n = system.n
+    fns = []
+    for warm in (False, True):
+        syms = _symbols(system, shape.n_params, 4 * n * n)
+        x, xstar = syms[0], syms[1]
+        e = xstar[:n] - x[:n]
+        edot = xstar[n:] - x[n:]
+        bids, _s, q = tree_outputs(shape, e, edot, syms[2])
+        u, tau, pvec, _K, ok = _riccati_law(system, syms, q, warm)
+        aux = ca.vertcat(bids, q, u)
+        fns.append(_step_function("gflqr_step" + ("_warm" if warm else ""), syms, system, tau, pvec, ok, aux))
+    names = (
+        tuple(f"bid{i + 1}" for i in range(n))
+        + tuple(f"q{i + 1}" for i in range(2 * n))
+        + tuple(f"u{i + 1}" for i in range(n))
+    )
+    return StepFunctions("gflqr", fns[0], fns[1], shape.n_params, 4 * n * n, names)

@@ -1,0 +1,205 @@
+"""Trained-controller files: JSON with a schema version, checked on load.
+
+A file holds the tree shape, the chromosome and the decoded parameters, the model
+it was trained for (URDF hash, torque limits, gravity) and the settings (SPEC values
+of the simulation and the LQR law), plus free-form training metadata. Loading
+checks all of it and says exactly what is wrong with a bad file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import Config, config_from_dict
+from .dynamics import System
+from .errors import ArtifactError, ConfigError
+from .fuzzy import TreeParams, TreeShape, decode
+
+SCHEMA = "gflqr-cas/controller"
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrainedController:
+    """A GF-LQR controller: the tree and what it was trained for."""
+
+    shape: TreeShape
+    genes: np.ndarray
+    params: TreeParams
+    config: Config
+    model: dict[str, Any]
+    training: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def vector(self) -> np.ndarray:
+        """The flat parameter vector the step Functions take as ``ctrl``."""
+        return self.params.to_vector()
+
+
+def model_record(system: System) -> dict[str, Any]:
+    """What identifies the arm a controller was trained for."""
+    arm = system.arm
+    return {
+        "source": os.path.basename(arm.source) if not arm.source.startswith("erd:") else arm.source,
+        "urdf_sha256": arm.urdf_sha256,
+        "joint_names": list(arm.joint_names),
+        "tau_max": [float(v) for v in arm.tau_max],
+        "gravity": [float(v) for v in arm.gravity],
+    }
+
+
+def make_controller(
+    system: System, shape: TreeShape, genes: np.ndarray, training: dict[str, Any] | None = None
+) -> TrainedController:
+    """Bundle a chromosome with its decoded tree and the model it belongs to."""
+    g = np.asarray(genes, dtype=np.int64)
+    return TrainedController(
+        shape=shape,
+        genes=g,
+        params=decode(shape, g),
+        config=system.cfg,
+        model=model_record(system),
+        training=dict(training or {}),
+    )
+
+
+def _to_json(ctrl: TrainedController) -> dict[str, Any]:
+    p = ctrl.params
+    return {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "tree_shape": dataclasses.asdict(ctrl.shape),
+        "chromosome": [int(g) for g in ctrl.genes],
+        "params": {
+            "bid_consequents": np.asarray(p.bid_consequents).tolist(),
+            "q_consequents": np.asarray(p.q_consequents).tolist(),
+            "log10_bounds": np.asarray(p.log10_bounds).tolist(),
+        },
+        "model": ctrl.model,
+        "settings": {k: v for k, v in ctrl.config.to_dict().items() if k in ("plant", "sim", "lqr")},
+        "training": ctrl.training,
+    }
+
+
+def save_controller(ctrl: TrainedController, path: str | Path) -> Path:
+    """Write a controller file atomically (a crash never leaves half a file)."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_text(json.dumps(_to_json(ctrl), indent=1) + "\n")
+    os.replace(tmp, out)
+    return out
+
+
+def _require(data: dict[str, Any], key: str, kind: type, where: str) -> Any:
+    if key not in data:
+        raise ArtifactError(f"{where}: missing '{key}'")
+    value = data[key]
+    if not isinstance(value, kind):
+        raise ArtifactError(f"{where}: '{key}' must be a {kind.__name__}")
+    return value
+
+
+def load_controller(path: str | Path, system: System | None = None) -> TrainedController:
+    """Read and check a controller file.
+
+    Parameters
+    ----------
+    path:
+        The JSON file.
+    system:
+        If given, the arm and settings the controller will run with: a controller
+        trained for another URDF, other torque limits or other simulation/LQR
+        settings is refused.
+
+    Raises
+    ------
+    ArtifactError
+        Naming the file and what is wrong (not JSON, wrong schema or version,
+        wrong sizes, genes out of range, parameters that do not match the
+        chromosome, another model).
+    """
+    p = Path(path)
+    where = f"controller file '{p}'"
+    if not p.is_file():
+        raise ArtifactError(f"{where} does not exist")
+    try:
+        data = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ArtifactError(f"{where} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+        raise ArtifactError(f"{where} is not a gflqr-cas controller (schema '{SCHEMA}' expected)")
+    version = data.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ArtifactError(
+            f"{where} has schema version {version!r}; this gflqr-cas reads version {SCHEMA_VERSION}"
+        )
+    try:
+        shape = TreeShape(**_require(data, "tree_shape", dict, where))
+    except (TypeError, ValueError) as exc:
+        raise ArtifactError(f"{where}: bad tree_shape: {exc}") from exc
+    genes_raw = _require(data, "chromosome", list, where)
+    if len(genes_raw) != shape.n_genes:
+        raise ArtifactError(
+            f"{where}: chromosome has {len(genes_raw)} genes; the tree shape needs {shape.n_genes}"
+        )
+    try:
+        params = decode(shape, np.asarray(genes_raw))
+    except ValueError as exc:
+        raise ArtifactError(f"{where}: bad chromosome: {exc}") from exc
+    stored = _require(data, "params", dict, where)
+    for name in ("bid_consequents", "q_consequents", "log10_bounds"):
+        try:
+            arr = np.asarray(stored.get(name), dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ArtifactError(f"{where}: params.{name} is not numeric") from exc
+        ref = np.asarray(getattr(params, name))
+        if arr.shape != ref.shape:
+            raise ArtifactError(
+                f"{where}: params.{name} has shape {arr.shape}; the tree shape needs {ref.shape}"
+            )
+        if not np.allclose(arr, ref, rtol=0, atol=1e-12):
+            raise ArtifactError(f"{where}: params.{name} do not match the chromosome")
+    model = _require(data, "model", dict, where)
+    settings = _require(data, "settings", dict, where)
+    try:
+        cfg = config_from_dict(settings)
+    except ConfigError as exc:
+        raise ArtifactError(f"{where}: bad settings: {exc}") from exc
+    ctrl = TrainedController(
+        shape=shape,
+        genes=np.asarray(genes_raw, dtype=np.int64),
+        params=params,
+        config=cfg,
+        model=model,
+        training=data.get("training", {}) or {},
+    )
+    if system is not None:
+        check_compatible(ctrl, system, where)
+    return ctrl
+
+
+def check_compatible(ctrl: TrainedController, system: System, where: str = "controller") -> None:
+    """Refuse to run a controller with an arm or settings other than its own."""
+    mine = model_record(system)
+    if ctrl.model.get("urdf_sha256") != mine["urdf_sha256"]:
+        raise ArtifactError(
+            f"{where} was trained for another model ({ctrl.model.get('source')}, URDF sha256 "
+            f"{str(ctrl.model.get('urdf_sha256'))[:12]}...), not {mine['source']} "
+            f"({mine['urdf_sha256'][:12]}...)"
+        )
+    for key in ("tau_max", "gravity"):
+        if not np.allclose(ctrl.model.get(key, []), mine[key]):
+            raise ArtifactError(f"{where} was trained with {key} = {ctrl.model.get(key)}, not {mine[key]}")
+    for section in ("sim", "lqr"):
+        theirs, ours = getattr(ctrl.config, section), getattr(system.cfg, section)
+        if theirs != ours:
+            raise ArtifactError(f"{where} was trained with [{section}] {theirs}, not {ours}")
+

@@ -1,0 +1,256 @@
+"""Per-case optimal static LQR (SPEC §4): the reference GF-LQR is trained against.
+
+For each case, the constant ``Q = diag(10^z)`` minimising that case's cost ``J`` over
+``z ∈ [q_log10_min, q_log10_max]^4``. The search is a coarse grid over the box
+followed by CMA-ES (the ``cma`` package) from the best grid point; all cases advance
+together, so every CMA-ES generation is one batch of the compiled engine. Results
+are cached on disk under a key of everything they depend on (model, settings,
+cases, optimiser settings).
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import os
+import warnings
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .controller import static_q_steps
+from .dynamics import System
+from .engine import BatchResult, Engine, cache_dir
+from .scenarios import Case, case_arrays, training_cases
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class BaselineSettings:
+    """Optimiser budget and seed.
+
+    ``grid`` points per axis for the initial scan, then CMA-ES with ``popsize``
+    candidates for ``generations`` generations starting at step ``sigma0`` (decades).
+    The budget per case is ``grid**4 + popsize * generations`` closed-loop runs.
+    """
+
+    grid: int = 5
+    popsize: int = 16
+    generations: int = 60
+    sigma0: float = 1.0
+    seed: int = 1
+
+    @property
+    def budget(self) -> int:
+        """Closed-loop runs per case."""
+        return self.grid**4 + self.popsize * self.generations
+
+
+@dataclass
+class Baseline:
+    """Optimal static LQR per case: ``log10 q*``, and its run's ``Ts``, IACs and ``J``."""
+
+    log10_q: np.ndarray  # (n_cases, 4)
+    cost: np.ndarray
+    ts: np.ndarray
+    iac: np.ndarray  # (n_cases, 2)
+    success: np.ndarray
+    labels: list[str]
+    settings: BaselineSettings
+    key: str
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-friendly dict."""
+        return {
+            "key": self.key,
+            "settings": asdict(self.settings),
+            "labels": self.labels,
+            "log10_q": self.log10_q.tolist(),
+            "cost": self.cost.tolist(),
+            "ts": self.ts.tolist(),
+            "iac": self.iac.tolist(),
+            "success": self.success.astype(bool).tolist(),
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Baseline:
+        """Inverse of :meth:`to_json`."""
+        return cls(
+            log10_q=np.asarray(data["log10_q"], float),
+            cost=np.asarray(data["cost"], float),
+            ts=np.asarray(data["ts"], float),
+            iac=np.asarray(data["iac"], float),
+            success=np.asarray(data["success"], bool),
+            labels=list(data["labels"]),
+            settings=BaselineSettings(**data["settings"]),
+            key=str(data["key"]),
+        )
+
+    def write_csv(self, path: str | Path) -> Path:
+        """The table as CSV: case, q1..q4, Ts, IAC1, IAC2, J, success."""
+        out = Path(path)
+        with out.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["case", "label", "q1", "q2", "q3", "q4", "Ts", "IAC1", "IAC2", "J", "success"])
+            for i, label in enumerate(self.labels):
+                q = 10.0 ** self.log10_q[i]
+                w.writerow(
+                    [i, label, *(f"{v:.6g}" for v in q), f"{self.ts[i]:.4f}",
+                     f"{self.iac[i, 0]:.6g}", f"{self.iac[i, 1]:.6g}", f"{self.cost[i]:.6g}",
+                     int(self.success[i])]
+                )
+        return out
+
+    def table(self) -> str:
+        """Fixed-width text table for the terminal."""
+        lines = [f"{'case':>4} {'target':<22} {'q1':>9} {'q2':>9} {'q3':>9} {'q4':>9} "
+                 f"{'Ts':>6} {'IAC1':>9} {'IAC2':>9} {'J':>8}"]
+        for i, label in enumerate(self.labels):
+            q = 10.0 ** self.log10_q[i]
+            lines.append(
+                f"{i:>4} {label:<22} " + " ".join(f"{v:9.3g}" for v in q)
+                + f" {self.ts[i]:6.3f} {self.iac[i, 0]:9.2f} {self.iac[i, 1]:9.2f} {self.cost[i]:8.4f}"
+            )
+        lines.append(f"mean J = {self.cost.mean():.4f}; settled {int(self.success.sum())}/{len(self.labels)}")
+        return "\n".join(lines)
+
+
+def baseline_key(system: System, cases: list[Case], settings: BaselineSettings) -> str:
+    """Cache key: model hash, settings, cases and optimiser settings."""
+    parts = [
+        system.arm.urdf_sha256,
+        json.dumps(asdict(settings), sort_keys=True),
+        json.dumps([[*c.x0.tolist(), *c.xstar.tolist()] for c in cases]),
+    ]
+    return system.cfg.digest(*parts)
+
+
+def static_lqr_engine(system: System, threads: int | None = None) -> Engine:
+    """The compiled static-LQR law with ``ctrl = q`` (one Riccati solve per run)."""
+    return Engine(static_q_steps(system), system.cfg.sim, system.tau_max, threads=threads)
+
+
+def evaluate_static(
+    engine: Engine, cases: list[Case], log10_q: np.ndarray, plant: np.ndarray | None = None
+) -> BatchResult:
+    """Run each case ``i`` with weights ``10**log10_q[i]`` (rows broadcast per case)."""
+    x0, xs = case_arrays(cases)
+    p = np.ones((len(cases), engine.nplant)) if plant is None else plant
+    return engine.run(x0, xs, 10.0 ** np.asarray(log10_q), p)
+
+
+def optimise(
+    system: System,
+    cases: list[Case],
+    settings: BaselineSettings,
+    engine: Engine | None = None,
+    progress: Progress | None = None,
+    case_seeds: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Minimise each case's ``J`` over log10 Q; returns ``(log10_q, J)`` per case."""
+    import cma
+
+    eng = engine or static_lqr_engine(system)
+    lo, hi = system.cfg.lqr.q_log10_min, system.cfg.lqr.q_log10_max
+    nq = 2 * system.n
+    n_cases = len(cases)
+    x0, xs = case_arrays(cases)
+    ones = np.ones(eng.nplant)
+
+    # 1. Coarse grid: robust starting points on a rugged (settling-time) landscape.
+    axis = np.linspace(lo, hi, settings.grid)
+    grid = np.array(list(itertools.product(axis, repeat=nq)))
+    g = len(grid)
+    res = eng.run(np.repeat(x0, g, 0), np.repeat(xs, g, 0), np.tile(10.0**grid, (n_cases, 1)), ones)
+    costs = res.cost.reshape(n_cases, g)
+    best_z = grid[np.argmin(costs, axis=1)].copy()
+    best_j = costs.min(axis=1)
+    total = settings.generations
+    if progress:
+        progress(0, total)
+
+    # 2. CMA-ES per case, all cases' candidates in one engine batch per generation.
+    seeds = (
+        np.asarray(case_seeds)
+        if case_seeds is not None
+        else settings.seed * 1000 + np.arange(n_cases)
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        strategies = [
+            cma.CMAEvolutionStrategy(
+                best_z[i].tolist(),
+                settings.sigma0,
+                {
+                    "bounds": [lo, hi],
+                    "popsize": settings.popsize,
+                    "seed": int(seeds[i]) + 1,
+                    "verbose": -9,
+                    "tolfun": 1e-9,
+                    "tolx": 1e-6,
+                },
+            )
+            for i in range(n_cases)
+        ]
+        for gen in range(settings.generations):
+            active = [i for i, s in enumerate(strategies) if not s.stop()]
+            if not active:
+                break
+            asks = {i: np.clip(np.array(strategies[i].ask()), lo, hi) for i in active}
+            z = np.concatenate([asks[i] for i in active])
+            reps = [len(asks[i]) for i in active]
+            idx = np.repeat(active, reps)
+            r = eng.run(x0[idx], xs[idx], 10.0**z, ones)
+            pos = 0
+            for i, k in zip(active, reps, strict=True):
+                c = r.cost[pos : pos + k]
+                strategies[i].tell(list(asks[i]), c.tolist())
+                j = int(np.argmin(c))
+                if c[j] < best_j[i]:
+                    best_j[i], best_z[i] = c[j], asks[i][j]
+                pos += k
+            if progress:
+                progress(gen + 1, total)
+    return best_z, best_j
+
+
+def compute_baseline(
+    system: System,
+    cases: list[Case] | None = None,
+    settings: BaselineSettings | None = None,
+    *,
+    cache: bool = True,
+    engine: Engine | None = None,
+    progress: Progress | None = None,
+) -> Baseline:
+    """Optimal static LQR for every case, from the on-disk cache when it is there."""
+    cases = cases if cases is not None else training_cases(system.cfg.cases)
+    settings = settings or BaselineSettings()
+    key = baseline_key(system, cases, settings)
+    path = cache_dir() / "baseline" / f"{key}.json"
+    if cache and path.is_file():
+        return Baseline.from_json(json.loads(path.read_text()))
+    eng = engine or static_lqr_engine(system)
+    z, _ = optimise(system, cases, settings, eng, progress)
+    final = evaluate_static(eng, cases, z)
+    base = Baseline(
+        log10_q=z,
+        cost=final.cost,
+        ts=final.ts,
+        iac=final.iac,
+        success=final.success,
+        labels=[c.label for c in cases],
+        settings=settings,
+        key=key,
+    )
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(base.to_json()))
+        os.replace(tmp, path)
+    return base
