@@ -83,7 +83,9 @@ def _to_json(ctrl: TrainedController) -> dict[str, Any]:
             "log10_bounds": np.asarray(p.log10_bounds).tolist(),
         },
         "model": ctrl.model,
-        "settings": {k: v for k, v in ctrl.config.to_dict().items() if k in ("plant", "sim", "lqr")},
+        "settings": {
+            k: v for k, v in ctrl.config.to_dict().items() if k in ("plant", "sim", "lqr")
+        },
         "training": ctrl.training,
     }
 
@@ -197,9 +199,10 @@ def check_compatible(ctrl: TrainedController, system: System, where: str = "cont
         )
     for key in ("tau_max", "gravity"):
         if not np.allclose(ctrl.model.get(key, []), mine[key]):
-            raise ArtifactError(f"{where} was trained with {key} = {ctrl.model.get(key)}, not {mine[key]}")
+            raise ArtifactError(
+                f"{where} was trained with {key} = {ctrl.model.get(key)}, not {mine[key]}"
+            )
     for section in ("sim", "lqr"):
         theirs, ours = getattr(ctrl.config, section), getattr(system.cfg, section)
         if theirs != ours:
             raise ArtifactError(f"{where} was trained with [{section}] {theirs}, not {ours}")
-

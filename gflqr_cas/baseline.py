@@ -96,27 +96,42 @@ class Baseline:
         out = Path(path)
         with out.open("w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["case", "label", "q1", "q2", "q3", "q4", "Ts", "IAC1", "IAC2", "J", "success"])
+            w.writerow(
+                ["case", "label", "q1", "q2", "q3", "q4", "Ts", "IAC1", "IAC2", "J", "success"]
+            )
             for i, label in enumerate(self.labels):
                 q = 10.0 ** self.log10_q[i]
                 w.writerow(
-                    [i, label, *(f"{v:.6g}" for v in q), f"{self.ts[i]:.4f}",
-                     f"{self.iac[i, 0]:.6g}", f"{self.iac[i, 1]:.6g}", f"{self.cost[i]:.6g}",
-                     int(self.success[i])]
+                    [
+                        i,
+                        label,
+                        *(f"{v:.6g}" for v in q),
+                        f"{self.ts[i]:.4f}",
+                        f"{self.iac[i, 0]:.6g}",
+                        f"{self.iac[i, 1]:.6g}",
+                        f"{self.cost[i]:.6g}",
+                        int(self.success[i]),
+                    ]
                 )
         return out
 
     def table(self) -> str:
         """Fixed-width text table for the terminal."""
-        lines = [f"{'case':>4} {'target':<22} {'q1':>9} {'q2':>9} {'q3':>9} {'q4':>9} "
-                 f"{'Ts':>6} {'IAC1':>9} {'IAC2':>9} {'J':>8}"]
+        lines = [
+            f"{'case':>4} {'target':<22} {'q1':>9} {'q2':>9} {'q3':>9} {'q4':>9} "
+            f"{'Ts':>6} {'IAC1':>9} {'IAC2':>9} {'J':>8}"
+        ]
         for i, label in enumerate(self.labels):
             q = 10.0 ** self.log10_q[i]
             lines.append(
-                f"{i:>4} {label:<22} " + " ".join(f"{v:9.3g}" for v in q)
-                + f" {self.ts[i]:6.3f} {self.iac[i, 0]:9.2f} {self.iac[i, 1]:9.2f} {self.cost[i]:8.4f}"
+                f"{i:>4} {label:<22} "
+                + " ".join(f"{v:9.3g}" for v in q)
+                + f" {self.ts[i]:6.3f} {self.iac[i, 0]:9.2f} {self.iac[i, 1]:9.2f}"
+                + f" {self.cost[i]:8.4f}"
             )
-        lines.append(f"mean J = {self.cost.mean():.4f}; settled {int(self.success.sum())}/{len(self.labels)}")
+        lines.append(
+            f"mean J = {self.cost.mean():.4f}; settled {int(self.success.sum())}/{len(self.labels)}"
+        )
         return "\n".join(lines)
 
 

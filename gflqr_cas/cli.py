@@ -17,7 +17,9 @@ def _floats(text: str, n: int, what: str) -> list[float]:
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
-        raise click.BadParameter(f"{what} must be {n} comma-separated numbers, got '{text}'")
+        raise click.BadParameter(
+            f"{what} must be {n} comma-separated numbers, got '{text}'"
+        ) from None
     if len(values) != n:
         raise click.BadParameter(f"{what} must be {n} comma-separated numbers, got '{text}'")
     return values
@@ -42,7 +44,9 @@ def cli() -> None:
 
 _model_options = [
     click.option("--config", "config_path", type=click.Path(), help="TOML configuration file."),
-    click.option("--urdf", help="URDF path or erd:<name> (example-robot-data); default: the paper's arm."),
+    click.option(
+        "--urdf", help="URDF path or erd:<name> (example-robot-data); default: the paper's arm."
+    ),
     click.option("--gravity", help="Gravity vector gx,gy,gz in m/s^2 (default 0,0,0: space)."),
     click.option("--tau-max", help="Torque limits t1,t2 in N m (default: the URDF efforts)."),
 ]
@@ -55,7 +59,9 @@ def model_options(f: Any) -> Any:
     return f
 
 
-def _config(config_path: str | None, urdf: str | None, gravity: str | None, tau_max: str | None) -> Any:
+def _config(
+    config_path: str | None, urdf: str | None, gravity: str | None, tau_max: str | None
+) -> Any:
     from dataclasses import replace
 
     from .config import load_config
@@ -108,19 +114,137 @@ def simulate(
     K = lqr_gain(system, xstar, qv)
     steps = static_gain_steps(system)
     result = run(
-        steps, x0, xstar, K.ravel(order="F"), system.dyn.nominal_params,
-        cfg.sim, system.tau_max,
+        steps,
+        x0,
+        xstar,
+        K.ravel(order="F"),
+        system.dyn.nominal_params,
+        cfg.sim,
+        system.tau_max,
     )
     _print_values(result.summary(), as_json)
     if plot:
         from .plots import plot_trajectories
 
         plot_trajectories(
-            {"static LQR": result}, xstar, cfg.sim.dt, plot,
+            {"static LQR": result},
+            xstar,
+            cfg.sim.dt,
+            plot,
             title=f"({start}) -> ({target}) deg, Q = diag({q_text})",
         )
         if not as_json:
             click.echo(f"plot = {plot}")
+
+
+def _progress_bar(total: int, desc: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="gen", dynamic_ncols=True, file=sys.stderr)
+
+
+@cli.command()
+@click.option(
+    "--grid", default=5, show_default=True, help="Grid points per log10 axis for the initial scan."
+)
+@click.option("--popsize", default=16, show_default=True, help="CMA-ES population per case.")
+@click.option("--generations", default=60, show_default=True, help="CMA-ES generations per case.")
+@click.option("--seed", default=1, show_default=True, help="Optimiser seed.")
+@click.option("--csv", "csv_path", type=click.Path(), help="Write the table as CSV here.")
+@click.option("--no-cache", is_flag=True, help="Recompute even if a cached baseline exists.")
+@model_options
+def baseline(
+    grid: int,
+    popsize: int,
+    generations: int,
+    seed: int,
+    csv_path: str | None,
+    no_cache: bool,
+    config_path: str | None,
+    urdf: str | None,
+    gravity: str | None,
+    tau_max: str | None,
+) -> None:
+    """Per-case optimal static LQR for the training cases (cached on disk)."""
+    from .baseline import BaselineSettings, compute_baseline
+    from .dynamics import build_system
+
+    cfg = _config(config_path, urdf, gravity, tau_max)
+    system = build_system(cfg)
+    settings = BaselineSettings(grid=grid, popsize=popsize, generations=generations, seed=seed)
+    bar = _progress_bar(settings.generations, "baseline (CMA-ES)")
+
+    def progress(done: int, total: int) -> None:
+        bar.n = done
+        bar.refresh()
+
+    base = compute_baseline(system, settings=settings, cache=not no_cache, progress=progress)
+    bar.close()
+    click.echo(base.table())
+    if csv_path:
+        base.write_csv(csv_path)
+        click.echo(f"csv = {csv_path}")
+
+
+@cli.command()
+@click.option(
+    "--preset", type=click.Choice(["quick", "paper"]), help="Sizes preset (default: quick)."
+)
+@click.option("--pop-size", type=int, help="Chromosomes per population (island).")
+@click.option("--islands", type=int, help="Number of populations.")
+@click.option("--generations", type=int, help="Generations (in total, also when resuming).")
+@click.option("--seed", type=int, help="Random seed.")
+@click.option(
+    "--out", "out_dir", type=click.Path(), help="Run directory (default runs/train-<time>)."
+)
+@click.option(
+    "--resume", "resume_dir", type=click.Path(), help="Continue the run in this directory."
+)
+@click.option("--dask", "dask_address", help="Evaluate on a Dask cluster at this address.")
+@click.option("--cases", "n_cases", type=int, help="Train on the first N cases only (smoke tests).")
+@click.option(
+    "--baseline-generations",
+    type=int,
+    default=60,
+    show_default=True,
+    help="CMA-ES generations of the per-case LQR baseline.",
+)
+@model_options
+def train(
+    preset: str | None,
+    pop_size: int | None,
+    islands: int | None,
+    generations: int | None,
+    seed: int | None,
+    out_dir: str | None,
+    resume_dir: str | None,
+    dask_address: str | None,
+    n_cases: int | None,
+    baseline_generations: int,
+    config_path: str | None,
+    urdf: str | None,
+    gravity: str | None,
+    tau_max: str | None,
+) -> None:
+    """Train a GF-LQR tree with the island GA against per-case optimal LQR."""
+    from .pipeline import run_train_command
+
+    run_train_command(
+        preset=preset,
+        pop_size=pop_size,
+        islands=islands,
+        generations=generations,
+        seed=seed,
+        out_dir=out_dir,
+        resume_dir=resume_dir,
+        dask_address=dask_address,
+        n_cases=n_cases,
+        baseline_generations=baseline_generations,
+        cfg=_config(config_path, urdf, gravity, tau_max),
+        config_path=config_path,
+        echo=click.echo,
+        progress_bar=_progress_bar,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

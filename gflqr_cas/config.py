@@ -12,10 +12,11 @@ import dataclasses
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from .errors import ConfigError
 
@@ -46,7 +47,7 @@ class SimConfig:
     @property
     def max_steps(self) -> int:
         """Steps needed to cover ``t_max`` (599 for the defaults)."""
-        return int(math.ceil(self.t_max / self.dt - 1e-9))
+        return math.ceil(self.t_max / self.dt - 1e-9)
 
 
 @dataclass(frozen=True)
@@ -71,7 +72,15 @@ class CasesConfig:
     starts: tuple[tuple[float, float], ...] = ((0.0, 0.0), (180.0, 0.0))
     theta1_targets: tuple[float, ...] = (0.0, 45.0, 90.0, 135.0, 180.0)
     theta2_targets: tuple[float, ...] = (
-        -180.0, -135.0, -90.0, -45.0, 0.0, 45.0, 90.0, 135.0, 180.0,
+        -180.0,
+        -135.0,
+        -90.0,
+        -45.0,
+        0.0,
+        45.0,
+        90.0,
+        135.0,
+        180.0,
     )
 
 

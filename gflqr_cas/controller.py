@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-
 from . import care
 from .dynamics import System
 from .errors import ConfigError
@@ -110,7 +109,7 @@ def static_gain_steps(system: System) -> StepFunctions:
 
 def lqr_gain(system: System, xstar: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Static LQR gain for target ``xstar`` and ``Q = diag(q)`` (linearised at the target)."""
-    
+
     A, B = system.linearize(np.asarray(xstar, dtype=float))
     R = system.cfg.lqr.r * np.eye(system.n)
     K, _P = care.solve_care(A, B, np.diag(np.asarray(q, dtype=float)), R)
@@ -184,12 +183,14 @@ def static_q_steps(system: System) -> StepFunctions:
     for warm in (False, True):
         syms = _symbols(system, 2 * n, 4 * n * n)
         u, tau, pvec, _K, ok = _riccati_law(system, syms, syms[2], warm)
-        fns.append(_step_function("lqrq_step" + ("_warm" if warm else ""), syms, system, tau, pvec, ok, u))
+        fns.append(
+            _step_function("lqrq_step" + ("_warm" if warm else ""), syms, system, tau, pvec, ok, u)
+        )
     return StepFunctions("lqr-q", fns[0], fns[1], 2 * n, 4 * n * n, names)
 
 
 def gflqr_steps(system: System, shape: TreeShape | None = None) -> StepFunctions:
-    """GF-LQR: the fuzzy tree maps the errors to ``Q`` and the Riccati equation is solved every step.
+    """GF-LQR: the fuzzy tree maps the errors to ``Q``; the Riccati equation is solved every step.
 
     ``ctrl`` is the tree's flat parameter vector (:meth:`TreeParams.to_vector`). The
     step's ``aux`` output is ``[bid_1..n, q_1..2n, u_1..n]`` (bids, Q weights and the
@@ -206,7 +207,11 @@ def gflqr_steps(system: System, shape: TreeShape | None = None) -> StepFunctions
         bids, _s, q = tree_outputs(shape, e, edot, syms[2])
         u, tau, pvec, _K, ok = _riccati_law(system, syms, q, warm)
         aux = ca.vertcat(bids, q, u)
-        fns.append(_step_function("gflqr_step" + ("_warm" if warm else ""), syms, system, tau, pvec, ok, aux))
+        fns.append(
+            _step_function(
+                "gflqr_step" + ("_warm" if warm else ""), syms, system, tau, pvec, ok, aux
+            )
+        )
     names = (
         tuple(f"bid{i + 1}" for i in range(n))
         + tuple(f"q{i + 1}" for i in range(2 * n))

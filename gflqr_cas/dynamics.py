@@ -256,7 +256,9 @@ class System:
         """Torque limits per joint (N m)."""
         return self.arm.tau_max
 
-    def linearize(self, x: np.ndarray, p: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def linearize(
+        self, x: np.ndarray, p: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Numeric ``(A, B)`` at state ``x`` and zero torque."""
         pp = self.dyn.nominal_params if p is None else p
         A, B = self.lin(x, np.zeros(self.n), pp)
@@ -268,4 +270,6 @@ def build_system(cfg: Config | None = None) -> System:
     cfg = cfg or Config()
     arm = load_arm(cfg.plant.urdf, gravity=cfg.plant.gravity, tau_max=cfg.plant.tau_max)
     dyn = build_dynamics(arm)
-    return System(cfg=cfg, arm=arm, dyn=dyn, lin=linearization(dyn), rk4=rk4_function(dyn, cfg.sim.dt))
+    return System(
+        cfg=cfg, arm=arm, dyn=dyn, lin=linearization(dyn), rk4=rk4_function(dyn, cfg.sim.dt)
+    )

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import itertools
 import os
 import shutil
 import subprocess
@@ -72,7 +73,9 @@ def _rename(f: ca.Function, name: str) -> ca.Function:
     return ca.Function(name, f.sx_in(), f.call(f.sx_in()), f.name_in(), f.name_out())
 
 
-def compile_library(source: str, compiler: str | None = None, flags: Sequence[str] = CFLAGS) -> Path:
+def compile_library(
+    source: str, compiler: str | None = None, flags: Sequence[str] = CFLAGS
+) -> Path:
     """Compile ``source`` into a shared library, reusing a cached build of the same source.
 
     The cache key is the SHA-256 of source, compiler path and flags. Builds are
@@ -208,9 +211,21 @@ class Engine:
         fn = lib.gf_rollouts
         fn.restype = ctypes.c_int
         fn.argtypes = [
-            ctypes.c_long, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P,
-            ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_long,
-            _DOUBLE_P, ctypes.c_long, _DOUBLE_P, _DOUBLE_P, _DOUBLE_P,
+            ctypes.c_long,
+            _DOUBLE_P,
+            _DOUBLE_P,
+            _DOUBLE_P,
+            _DOUBLE_P,
+            _DOUBLE_P,
+            ctypes.c_double,
+            ctypes.c_double,
+            ctypes.c_double,
+            ctypes.c_long,
+            _DOUBLE_P,
+            ctypes.c_long,
+            _DOUBLE_P,
+            _DOUBLE_P,
+            _DOUBLE_P,
         ]
         sizes = (ctypes.c_longlong * 6)()
         lib.gf_sizes(sizes)
@@ -253,8 +268,21 @@ class Engine:
         ta = np.full((max(nt, 1), ms, max(self.naux, 1)), np.nan)
         p = lambda a: a.ctypes.data_as(_DOUBLE_P)  # noqa: E731
         rc = self._fn(
-            n, p(x0a), p(xsa), p(ca_), p(pa), p(np.ascontiguousarray(self.tau_max)),
-            self.sim.dt, self.sim.t_max, self.sim.tol, ms, p(out), nt, p(tx), p(tt), p(ta),
+            n,
+            p(x0a),
+            p(xsa),
+            p(ca_),
+            p(pa),
+            p(np.ascontiguousarray(self.tau_max)),
+            self.sim.dt,
+            self.sim.t_max,
+            self.sim.tol,
+            ms,
+            p(out),
+            nt,
+            p(tx),
+            p(tt),
+            p(ta),
         )
         if rc != 0:
             raise MemoryError("the rollout engine could not allocate its work buffers")
@@ -280,7 +308,7 @@ class Engine:
         *,
         n_traj: int = 0,
         chunk: int = 2048,
-        map: Callable[..., Iterable[BatchResult]] | None = None,  # noqa: A002
+        map: Callable[..., Iterable[BatchResult]] | None = None,
     ) -> BatchResult:
         """Run a batch, split in chunks over threads (or over an injected ``map``).
 
@@ -294,10 +322,10 @@ class Engine:
             self._check("ctrl", ctrl, self.nctrl, n),
             self._check("plant", plant, self.nplant, n),
         ]
-        bounds = list(range(0, n, chunk)) + [n]
+        bounds = [*range(0, n, chunk), n]
         pieces = [
             (*(a[lo:hi] for a in arrays), n_traj if lo == 0 else 0)
-            for lo, hi in zip(bounds[:-1], bounds[1:], strict=False)
+            for lo, hi in itertools.pairwise(bounds)
         ]
         if map is not None:
             return concat(map(_run_piece, [self] * len(pieces), pieces))
@@ -315,9 +343,7 @@ _ENGINES: dict[tuple[str, float, float, float], Engine] = {}
 _ENGINES_LOCK = threading.Lock()
 
 
-def _engine_from_source(
-    source: str, sim: SimConfig, tau_max: np.ndarray, threads: int
-) -> Engine:
+def _engine_from_source(source: str, sim: SimConfig, tau_max: np.ndarray, threads: int) -> Engine:
     # One Engine per source and settings in a process: unpickling many chunks reuses it.
     key = (hashlib.sha256(source.encode()).hexdigest(), sim.dt, sim.t_max, sim.tol)
     with _ENGINES_LOCK:

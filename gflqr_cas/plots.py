@@ -8,10 +8,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from .rollout import RolloutResult  # noqa: E402
+from .rollout import RolloutResult
 
 _STATE_LABELS = (
     (r"$\theta_1$", "deg"),

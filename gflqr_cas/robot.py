@@ -12,11 +12,11 @@ import os
 import sys
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import pinocchio as pin
@@ -175,7 +175,9 @@ def load_arm(
                 "joints with limits (URDF type 'revolute') are supported"
             )
         if model.parents[jid] != jid - 1:
-            raise ModelError(f"joint '{model.names[jid]}' in '{path}' is not part of a serial chain")
+            raise ModelError(
+                f"joint '{model.names[jid]}' in '{path}' is not part of a serial chain"
+            )
         names.append(str(model.names[jid]))
         axes.append(axis / np.linalg.norm(axis))
     if model.njoints <= 1:
@@ -185,8 +187,10 @@ def load_arm(
             f"URDF file '{path}' has {len(names)} movable joints; this controller needs {n_joints}"
         )
 
-    limits = np.asarray(model.effortLimit, dtype=float) if tau_max is None else np.asarray(
-        tau_max, dtype=float
+    limits = (
+        np.asarray(model.effortLimit, dtype=float)
+        if tau_max is None
+        else np.asarray(tau_max, dtype=float)
     )
     if limits.shape != (len(names),):
         raise ModelError(f"torque limits {limits.tolist()} do not match {len(names)} joints")

@@ -55,9 +55,7 @@ def case_arrays(cases: list[Case]) -> tuple[np.ndarray, np.ndarray]:
     return np.array([c.x0 for c in cases]), np.array([c.xstar for c in cases])
 
 
-def parameter_draws(
-    n_draws: int, spread: float, seed: int, n_joints: int = 2
-) -> np.ndarray:
+def parameter_draws(n_draws: int, spread: float, seed: int, n_joints: int = 2) -> np.ndarray:
     """Independent uniform scale factors in ``[1-spread, 1+spread]``.
 
     Returns an array ``(n_draws, 2 n_joints)``: mass scales then length scales, the

@@ -22,7 +22,10 @@ def closed_form(q: np.ndarray, v: np.ndarray, m1=20.0, m2=10.0, l1=1.0, l2=1.0):
     c2, s2 = np.cos(q[1]), np.sin(q[1])
     M = np.array(
         [
-            [m1 * r1**2 + I1 + I2 + m2 * (l1**2 + r2**2 + 2 * l1 * r2 * c2), I2 + m2 * (r2**2 + l1 * r2 * c2)],
+            [
+                m1 * r1**2 + I1 + I2 + m2 * (l1**2 + r2**2 + 2 * l1 * r2 * c2),
+                I2 + m2 * (r2**2 + l1 * r2 * c2),
+            ],
             [I2 + m2 * (r2**2 + l1 * r2 * c2), I2 + m2 * r2**2],
         ]
     )
@@ -59,15 +62,15 @@ def test_against_pinocchio_at_random_states(gravity, rng) -> None:
     Ms = np.asarray(sysm.dyn.mass.map(N_STATES)(q.T, np.tile(p, (N_STATES, 1)).T))
     nles = np.asarray(sysm.dyn.nle.map(N_STATES)(q.T, v.T, np.tile(p, (N_STATES, 1)).T))
     cors = np.asarray(sysm.dyn.coriolis.map(N_STATES)(q.T, v.T, np.tile(p, (N_STATES, 1)).T))
-    fs = np.asarray(
-        sysm.dyn.f.map(N_STATES)(np.c_[q, v].T, tau.T, np.tile(p, (N_STATES, 1)).T)
-    )
+    fs = np.asarray(sysm.dyn.f.map(N_STATES)(np.c_[q, v].T, tau.T, np.tile(p, (N_STATES, 1)).T))
     err_M = err_nle = err_cor = err_f = 0.0
     for k in range(N_STATES):
         M_ref = pin.crba(model, data, q[k])
         M_ref = np.triu(M_ref) + np.triu(M_ref, 1).T
         err_M = max(err_M, np.abs(Ms[:, 2 * k : 2 * k + 2] - M_ref).max())
-        err_nle = max(err_nle, np.abs(nles[:, k] - pin.nonLinearEffects(model, data, q[k], v[k])).max())
+        err_nle = max(
+            err_nle, np.abs(nles[:, k] - pin.nonLinearEffects(model, data, q[k], v[k])).max()
+        )
         Cmat = pin.computeCoriolisMatrix(model, data, q[k], v[k])
         err_cor = max(err_cor, np.abs(cors[:, k] - Cmat @ v[k]).max())
         err_f = max(err_f, np.abs(fs[2:, k] - pin.aba(model, data, q[k], v[k], tau[k])).max())
@@ -129,7 +132,9 @@ def test_linearization_at_rest_in_space_is_double_integrator(system) -> None:
     xstar = np.radians([90.0, 45.0, 0.0, 0.0])
     A, B = system.linearize(xstar)
     M_ref, _ = closed_form(xstar[:2], np.zeros(2))
-    np.testing.assert_allclose(A, np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 4))]]), atol=1e-12)
+    np.testing.assert_allclose(
+        A, np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 4))]]), atol=1e-12
+    )
     np.testing.assert_allclose(B[2:], np.linalg.inv(M_ref), rtol=1e-12)
 
 
@@ -162,7 +167,9 @@ def test_double_pendulum_from_example_robot_data() -> None:
     arm = load_arm("erd:double_pendulum", gravity=(0.0, 0.0, -9.81), tau_max=(5.0, 5.0))
     cfg = replace(
         Config(),
-        plant=PlantConfig(urdf="erd:double_pendulum", gravity=(0.0, 0.0, -9.81), tau_max=(5.0, 5.0)),
+        plant=PlantConfig(
+            urdf="erd:double_pendulum", gravity=(0.0, 0.0, -9.81), tau_max=(5.0, 5.0)
+        ),
     )
     sysm = build_system(cfg)
     data = arm.model.createData()

@@ -80,7 +80,7 @@ def test_missing_compiler_is_a_clear_error(system, lqr_setup, monkeypatch, tmp_p
     *_, steps, _eng = lqr_setup
     monkeypatch.setenv("GFLQR_CAS_CACHE", str(tmp_path))  # empty cache: must compile
     monkeypatch.setenv("CC", "no-such-compiler-xyz")
-    with pytest.raises(ToolchainError, match="no C compiler found.*install gcc"):
+    with pytest.raises(ToolchainError, match=r"no C compiler found.*install gcc"):
         Engine(steps, system.cfg.sim, system.tau_max)
 
 

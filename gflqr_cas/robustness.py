@@ -1,0 +1,225 @@
+"""Monte Carlo robustness study (SPEC §7) on the compiled engine.
+
+Each case is run again on plants whose link masses and lengths are drawn
+independently and uniformly within ``±spread`` of nominal (``r_i``, ``I_i`` follow),
+with GF-LQR and with that case's optimal static LQR on the same draws; the
+controllers keep the nominal model. Results are written chunk by chunk (``.npz``,
+one array per column), so an interrupted study resumes without redoing a finished
+chunk, and merged into one columnar file at the end.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .engine import BatchResult, Engine
+from .rollout import Status
+from .scenarios import Case
+
+CONTROLLERS = ("gflqr", "lqr")
+PAPER_DRAWS_PER_CASE = 11_376
+PAPER_SUCCESS = {"gflqr": 1.0, "lqr": 0.898}
+
+COLUMNS = (
+    "case",
+    "draw",
+    "k_m1",
+    "k_m2",
+    "k_l1",
+    "k_l2",
+    "controller",
+    "status",
+    "steps",
+    "Ts",
+    "IAC1",
+    "IAC2",
+    "var1",
+    "var2",
+    "J",
+    "success",
+)
+
+
+def draws_for_case(case_index: int, n_draws: int, spread: float, seed: int) -> np.ndarray:
+    """Plant scale factors ``(n_draws, 4)`` for one case: ``[k_m1, k_m2, k_l1, k_l2]``.
+
+    Seeded by ``(seed, case)``, so a case's draws never depend on chunking or on which
+    other cases are run, and both controllers get the same plants.
+    """
+    rng = np.random.default_rng([seed, case_index])
+    return rng.uniform(1.0 - spread, 1.0 + spread, size=(n_draws, 4))
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    """Size and seed of a study."""
+
+    draws_per_case: int = 200
+    spread: float = 0.10
+    seed: int = 0
+    chunk_draws: int = 2000  # draws per case per chunk file
+
+
+def _rows(
+    case: Case, first_draw: int, draws: np.ndarray, ctrl_id: int, res: BatchResult
+) -> dict[str, np.ndarray]:
+    n = len(draws)
+    return {
+        "case": np.full(n, case.index, np.int32),
+        "draw": np.arange(first_draw, first_draw + n, dtype=np.int32),
+        "k_m1": draws[:, 0],
+        "k_m2": draws[:, 1],
+        "k_l1": draws[:, 2],
+        "k_l2": draws[:, 3],
+        "controller": np.full(n, ctrl_id, np.int8),
+        "status": res.status.astype(np.int8),
+        "steps": res.steps.astype(np.int32),
+        "Ts": res.ts,
+        "IAC1": res.iac[:, 0],
+        "IAC2": res.iac[:, 1],
+        "var1": res.tau_var[:, 0],
+        "var2": res.tau_var[:, 1],
+        "J": res.cost,
+        "success": (res.status == Status.SETTLED),
+    }
+
+
+def run_study(
+    cases: list[Case],
+    gflqr: tuple[Engine, np.ndarray],
+    lqr: tuple[Engine, np.ndarray],
+    settings: StudySettings,
+    out_dir: Path,
+    *,
+    map: Callable[..., Iterable[BatchResult]] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Run (or resume) a study; returns the merged columns.
+
+    ``gflqr`` is the GF-LQR engine with its tree parameter vector; ``lqr`` the
+    static-LQR engine (``ctrl = q``) with the per-case optimal weights ``(n_cases, 4)``.
+    """
+    chunk_dir = out_dir / "chunks"
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+    n = settings.draws_per_case
+    starts = list(range(0, n, settings.chunk_draws))
+    total = len(cases) * len(starts)
+    done = 0
+    for case in cases:
+        for lo in starts:
+            path = chunk_dir / f"case{case.index:03d}_draw{lo:07d}.npz"
+            if not path.is_file():
+                hi = min(lo + settings.chunk_draws, n)
+                draws = draws_for_case(case.index, n, settings.spread, settings.seed)[lo:hi]
+                k = len(draws)
+                cols: list[dict[str, np.ndarray]] = []
+                for ctrl_id, (eng, params) in enumerate((gflqr, lqr)):
+                    ctrl = params if params.ndim == 1 else params[case.index]
+                    res = eng.run(
+                        np.tile(case.x0, (k, 1)),
+                        np.tile(case.xstar, (k, 1)),
+                        np.tile(ctrl, (k, 1)),
+                        draws,
+                        map=map,
+                    )
+                    cols.append(_rows(case, lo, draws, ctrl_id, res))
+                merged = {c: np.concatenate([part[c] for part in cols]) for c in COLUMNS}
+                tmp = path.with_suffix(".tmp.npz")
+                np.savez(tmp, **merged)
+                os.replace(tmp, path)
+            done += 1
+            if progress:
+                progress(done, total)
+    return merge_chunks(out_dir)
+
+
+def merge_chunks(out_dir: Path) -> dict[str, np.ndarray]:
+    """Concatenate every chunk into ``runs.npz`` (one array per column) and return it."""
+    files = sorted((out_dir / "chunks").glob("case*_draw*.npz"))
+    parts = [dict(np.load(f)) for f in files]
+    if not parts:
+        raise FileNotFoundError(f"no robustness chunks under '{out_dir}'")
+    table = {c: np.concatenate([p[c] for p in parts]) for c in COLUMNS}
+    tmp = out_dir / "runs.tmp.npz"
+    np.savez_compressed(tmp, **table)
+    os.replace(tmp, out_dir / "runs.npz")
+    return table
+
+
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
+def _describe(values: np.ndarray) -> dict[str, float]:
+    if values.size == 0:
+        return {"n": 0}
+    q = np.quantile(values, QUANTILES)
+    out = {"n": float(values.size), "mean": float(values.mean())}
+    out.update({f"p{int(p * 100):02d}": float(v) for p, v in zip(QUANTILES, q, strict=True)})
+    return out
+
+
+def statistics(table: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Success rates (overall and per case) and, over runs both controllers finish,
+    the distributions of settling time, IAC and control variance per controller."""
+    ctrl = table["controller"]
+    stats: dict[str, Any] = {"success": {}, "success_per_case": {}, "both_finished": {}}
+    cases = np.unique(table["case"])
+    for cid, name in enumerate(CONTROLLERS):
+        m = ctrl == cid
+        stats["success"][name] = float(table["success"][m].mean()) if m.any() else float("nan")
+        stats["success_per_case"][name] = {
+            int(c): float(table["success"][m & (table["case"] == c)].mean()) for c in cases
+        }
+    # Pair the two controllers' runs by (case, draw).
+    key = table["case"].astype(np.int64) * 10_000_000 + table["draw"]
+    g, lq = ctrl == 0, ctrl == 1
+    order_g = np.argsort(key[g], kind="stable")
+    order_l = np.argsort(key[lq], kind="stable")
+    kg, kl = key[g][order_g], key[lq][order_l]
+    common, ig, il = np.intersect1d(kg, kl, return_indices=True)
+    both = table["success"][g][order_g][ig] & table["success"][lq][order_l][il]
+    stats["n_pairs"] = int(common.size)
+    stats["n_both_finished"] = int(both.sum())
+    for cid, name, order, idx in ((0, "gflqr", order_g, ig), (1, "lqr", order_l, il)):
+        mask = ctrl == cid
+        sel = {c: table[c][mask][order][idx][both] for c in ("Ts", "IAC1", "IAC2", "var1", "var2")}
+        stats["both_finished"][name] = {
+            "Ts": _describe(sel["Ts"]),
+            "IAC": _describe(sel["IAC1"] + sel["IAC2"]),
+            "IAC1": _describe(sel["IAC1"]),
+            "IAC2": _describe(sel["IAC2"]),
+            "control_variance": _describe(sel["var1"] + sel["var2"]),
+        }
+    return stats
+
+
+def format_statistics(stats: dict[str, Any]) -> str:
+    """The statistics as a plain-text table, with the paper's success rates beside ours."""
+    lines = ["success rate (all runs):"]
+    for name in CONTROLLERS:
+        ours, paper = 100 * stats["success"][name], 100 * PAPER_SUCCESS[name]
+        lines.append(f"  {name:<6} {ours:7.2f} %   (paper: {paper:.1f} %)")
+    lines.append(f"runs both finish: {stats['n_both_finished']} of {stats['n_pairs']} paired draws")
+    head = f"  {'metric':<18}{'ctrl':<7}" + "".join(
+        f"{h:>11}" for h in ("mean", "p05", "p25", "median", "p75", "p95")
+    )
+    lines.append(head)
+    for metric, label in (
+        ("Ts", "Ts [s]"),
+        ("IAC", "IAC1+IAC2 [N m s]"),
+        ("control_variance", "var [N² m²]"),
+    ):
+        for name in CONTROLLERS:
+            d = stats["both_finished"][name][metric]
+            if d.get("n", 0) == 0:
+                lines.append(f"  {label:<18}{name:<7}{'(none)':>11}")
+                continue
+            vals = [d["mean"], d["p05"], d["p25"], d["p50"], d["p75"], d["p95"]]
+            lines.append(f"  {label:<18}{name:<7}" + "".join(f"{v:11.4g}" for v in vals))
+    return "\n".join(lines)

@@ -1,0 +1,563 @@
+"""The genetic algorithm of SPEC §6: islands of integer chromosomes that tune the tree.
+
+The user sets population size (per island), number of islands and generations;
+everything else adapts itself while the run goes:
+
+- **mutation rate**, per individual, self-adapted (log-normal, inherited from the
+  parent: Bäck's scheme): rates that produce good children survive with them;
+- **crossover**, chosen per child among none / uniform / two-point / whole-system
+  blocks by adaptive probability matching on the improvement each operator brought;
+- **selection pressure**, the tournament size, follows the island's diversity (more
+  pressure while the island is diverse, less when it converges);
+- **elitism**, the elite fraction, grows while the island improves and shrinks when
+  it stagnates;
+- **migration**, ring-wise (best to the neighbour, replacing its worst), comes more
+  often when the islands stagnate and less often while they improve.
+
+Selection and variation operators are DEAP's (``tools.selTournament``,
+``cxUniform``, ``cxTwoPoint``, ``mutUniformInt``). DEAP draws from Python's
+``random``; each generation seeds a private state of it from the run's numpy
+``Generator``, so a run is reproducible and resumes bit-identically from its
+checkpoint. Fitness (the SPEC §2 score, lower is better) is evaluated for all
+islands' children in one batch of the compiled engine, through an injectable ``map``
+(a Dask client's with ``--dask``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import pickle
+import random
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from deap import base, creator, tools
+
+from .baseline import Baseline
+from .controller import gflqr_steps
+from .dynamics import System
+from .engine import BatchResult, Engine
+from .fuzzy import TreeShape, decode, random_genes
+from .scenarios import Case, case_arrays
+
+if not hasattr(creator, "GflqrFitness"):
+    creator.create("GflqrFitness", base.Fitness, weights=(-1.0,))
+    creator.create("GflqrIndividual", list, fitness=creator.GflqrFitness)
+
+Map = Callable[..., Iterable[BatchResult]]
+
+OPERATORS = ("none", "uniform", "two_point", "block")
+
+
+@dataclass(frozen=True)
+class GASettings:
+    """What the user sets (SPEC §6): sizes, generations, seed."""
+
+    pop_size: int = 24
+    islands: int = 4
+    generations: int = 60
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("pop_size", "islands", "generations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if self.pop_size < 4:
+            raise ValueError(f"pop_size must be at least 4, got {self.pop_size}")
+
+
+PRESETS: dict[str, GASettings] = {
+    # The embedded quick run: finishes on a 2-core machine in about 15 minutes.
+    "quick": GASettings(pop_size=24, islands=4, generations=60),
+    # The paper's run: 112 chromosomes, 4 populations, 1,500 generations.
+    "paper": GASettings(pop_size=112, islands=4, generations=1500),
+}
+
+
+@dataclass
+class IslandState:
+    """One island: chromosomes, their scores and mutation rates, and its adaptation state."""
+
+    genes: np.ndarray  # (pop, n_genes) int
+    scores: np.ndarray  # (pop,)
+    rates: np.ndarray  # (pop,) per-gene mutation probability of each individual
+    op_prob: np.ndarray = field(default_factory=lambda: np.full(len(OPERATORS), 1 / len(OPERATORS)))
+    tournament: int = 3
+    elite_frac: float = 0.1
+    best_history: list[float] = field(default_factory=list)
+
+
+@dataclass
+class GAState:
+    """Everything a checkpoint holds: resuming from it continues bit-identically."""
+
+    generation: int
+    islands: list[IslandState]
+    rng_state: dict[str, Any]
+    migration_interval: int
+    since_migration: int
+    history: list[dict[str, float]]
+    best_genes: np.ndarray
+    best_score: float
+    evaluations: int
+
+
+class Evaluator:
+    """Scores chromosomes: mean over cases of ``J / J_LQR*`` on the compiled engine."""
+
+    def __init__(
+        self,
+        system: System,
+        shape: TreeShape,
+        cases: list[Case],
+        baseline: Baseline,
+        *,
+        engine: Engine | None = None,
+        map: Map | None = None,
+        chunk: int = 1024,
+    ) -> None:
+        self.shape = shape
+        self.engine = engine or Engine(gflqr_steps(system, shape), system.cfg.sim, system.tau_max)
+        self.x0, self.xs = case_arrays(cases)
+        self.ref = np.asarray(baseline.cost, dtype=float)
+        if self.ref.shape != (len(cases),):
+            raise ValueError("the baseline does not match the cases")
+        self.map = map
+        self.chunk = chunk
+
+    def ratios(self, genes: np.ndarray) -> np.ndarray:
+        """``J / J_LQR*`` per (chromosome, case)."""
+        g = np.atleast_2d(genes)
+        vecs = np.array([decode(self.shape, row).to_vector() for row in g])
+        n_ind, n_cases = len(g), len(self.x0)
+        res = self.engine.run(
+            np.tile(self.x0, (n_ind, 1)),
+            np.tile(self.xs, (n_ind, 1)),
+            np.repeat(vecs, n_cases, axis=0),
+            np.ones(self.engine.nplant),
+            chunk=self.chunk,
+            map=self.map,
+        )
+        return res.cost.reshape(n_ind, n_cases) / self.ref
+
+    def __call__(self, genes: np.ndarray) -> np.ndarray:
+        """Scores (lower is better) of a batch of chromosomes."""
+        return self.ratios(genes).mean(axis=1)
+
+
+def _diversity(genes: np.ndarray) -> float:
+    """Mean fraction of genes differing from the island's modal chromosome."""
+    mode = np.array([np.bincount(col).argmax() for col in genes.T])
+    return float(np.mean(genes != mode))
+
+
+def _block_crossover(
+    a: list[int], b: list[int], blocks: Sequence[slice], rng: random.Random
+) -> None:
+    """Swap whole systems' rule bases (and bounds) between two parents, in place."""
+    for sl in blocks:
+        if rng.random() < 0.5:
+            a[sl], b[sl] = b[sl], a[sl]
+
+
+def _blocks(shape: TreeShape) -> list[slice]:
+    out = []
+    pos = 0
+    for _ in range(shape.n_joints):
+        out.append(slice(pos, pos + shape.bid_rules))
+        pos += shape.bid_rules
+    for _ in range(shape.n_q):
+        out.append(slice(pos, pos + shape.q_rules))
+        pos += shape.q_rules
+    for _ in range(shape.n_q):
+        out.append(slice(pos, pos + 2))
+        pos += 2
+    return out
+
+
+class GeneticAlgorithm:
+    """Self-adaptive island GA over the tree's integer chromosome."""
+
+    def __init__(
+        self,
+        shape: TreeShape,
+        settings: GASettings,
+        evaluate: Callable[[np.ndarray], np.ndarray],
+        seeds: np.ndarray | None = None,
+    ) -> None:
+        self.shape = shape
+        self.settings = settings
+        self.evaluate = evaluate
+        self.card = shape.gene_cardinality
+        self.n_genes = shape.n_genes
+        self.blocks = _blocks(shape)
+        self.seeds = seeds
+        self.tau = 1.0 / np.sqrt(2.0 * self.n_genes)
+
+    # -- setup -----------------------------------------------------------------------
+    def initial_state(self) -> GAState:
+        """Random islands (plus any seed chromosomes), evaluated."""
+        s = self.settings
+        rng = np.random.default_rng(s.seed)
+        genes = np.array(
+            [random_genes(self.shape, rng) for _ in range(s.islands * s.pop_size)], dtype=np.int64
+        )
+        if self.seeds is not None:
+            k = min(len(self.seeds), len(genes))
+            genes[:k] = self.seeds[:k]
+        scores = self.evaluate(genes)
+        rates = np.exp(rng.uniform(np.log(0.5 / self.n_genes), np.log(0.05), len(genes)))
+        islands = []
+        for i in range(s.islands):
+            sl = slice(i * s.pop_size, (i + 1) * s.pop_size)
+            islands.append(IslandState(genes[sl].copy(), scores[sl].copy(), rates[sl].copy()))
+        best = int(np.argmin(scores))
+        state = GAState(
+            generation=0,
+            islands=islands,
+            rng_state=rng.bit_generator.state,
+            migration_interval=10,
+            since_migration=0,
+            history=[],
+            best_genes=genes[best].copy(),
+            best_score=float(scores[best]),
+            evaluations=len(genes),
+        )
+        self._record(state)
+        return state
+
+    # -- one generation -------------------------------------------------------------
+    def _offspring(
+        self, isl: IslandState, pyrng: random.Random
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Children of one island: genes, mutation rates, operator used, parents' mean score."""
+        pop = len(isl.genes)
+        n_elite = max(1, round(isl.elite_frac * pop))
+        n_child = pop - n_elite
+        inds = []
+        for g, sc in zip(isl.genes, isl.scores, strict=True):
+            ind = creator.GflqrIndividual(g.tolist())
+            ind.fitness.values = (float(sc),)
+            ind.index = len(inds)
+            inds.append(ind)
+        children, rates, ops, parent_means = [], [], [], []
+        state = random.getstate()
+        random.setstate(pyrng.getstate())
+        try:
+            while len(children) < n_child:
+                p1, p2 = tools.selTournament(inds, 2, isl.tournament)
+                a, b = creator.GflqrIndividual(p1), creator.GflqrIndividual(p2)
+                op = int(
+                    np.searchsorted(np.cumsum(isl.op_prob), random.random() * isl.op_prob.sum())
+                )
+                op = min(op, len(OPERATORS) - 1)
+                if OPERATORS[op] == "uniform":
+                    tools.cxUniform(a, b, 0.5)
+                elif OPERATORS[op] == "two_point":
+                    tools.cxTwoPoint(a, b)
+                elif OPERATORS[op] == "block":
+                    _block_crossover(a, b, self.blocks, random)  # type: ignore[arg-type]
+                mean_parent = 0.5 * (p1.fitness.values[0] + p2.fitness.values[0])
+                for child, parent in ((a, p1), (b, p2)):
+                    if len(children) >= n_child:
+                        break
+                    # Self-adaptation: the child inherits its parent's rate, perturbed.
+                    rate = float(isl.rates[parent.index]) * float(
+                        np.exp(self.tau * random.gauss(0.0, 1.0))
+                    )
+                    rate = min(max(rate, 0.2 / self.n_genes), 0.3)
+                    tools.mutUniformInt(child, [0] * self.n_genes, (self.card - 1).tolist(), rate)
+                    children.append(list(child))
+                    rates.append(rate)
+                    ops.append(op)
+                    parent_means.append(mean_parent)
+            pyrng.setstate(random.getstate())
+        finally:
+            random.setstate(state)
+        return (
+            np.array(children, dtype=np.int64),
+            np.array(rates),
+            np.array(ops),
+            np.array(parent_means),
+        )
+
+    def step(self, state: GAState) -> GAState:
+        """Advance one generation (pure function of the state: resumable)."""
+        rng = np.random.default_rng()
+        rng.bit_generator.state = state.rng_state
+        pyrng = random.Random(int(rng.integers(2**62)))
+        kids = [self._offspring(isl, pyrng) for isl in state.islands]
+        all_genes = np.concatenate([k[0] for k in kids])
+        all_scores = self.evaluate(all_genes)
+        pos = 0
+        for isl, (genes, rates, ops, pmean) in zip(state.islands, kids, strict=True):
+            n = len(genes)
+            scores = all_scores[pos : pos + n]
+            pos += n
+            self._adapt_operators(isl, ops, scores, pmean)
+            pop = len(isl.genes)
+            n_elite = pop - n
+            elite = np.argsort(isl.scores, kind="stable")[:n_elite]
+            isl.genes = np.concatenate([isl.genes[elite], genes])
+            isl.scores = np.concatenate([isl.scores[elite], scores])
+            isl.rates = np.concatenate([isl.rates[elite], rates])
+            self._adapt_island(isl)
+        state.evaluations += len(all_genes)
+        state.generation += 1
+        state.since_migration += 1
+        if len(state.islands) > 1 and state.since_migration >= state.migration_interval:
+            self._migrate(state)
+        self._adapt_migration(state)
+        state.rng_state = rng.bit_generator.state
+        best_isl = min(range(len(state.islands)), key=lambda i: state.islands[i].scores.min())
+        isl = state.islands[best_isl]
+        j = int(np.argmin(isl.scores))
+        if isl.scores[j] < state.best_score:
+            state.best_score = float(isl.scores[j])
+            state.best_genes = isl.genes[j].copy()
+        self._record(state)
+        return state
+
+    # -- adaptation ------------------------------------------------------------------
+    @staticmethod
+    def _adapt_operators(
+        isl: IslandState, ops: np.ndarray, scores: np.ndarray, pmean: np.ndarray
+    ) -> None:
+        """Probability matching: operators earn credit by the improvement they bring."""
+        gain = np.maximum(0.0, pmean - scores)
+        n_ops = len(OPERATORS)
+        reward = np.array(
+            [gain[ops == k].mean() if np.any(ops == k) else 0.0 for k in range(n_ops)]
+        )
+        if reward.sum() > 0:
+            target = reward / reward.sum()
+            p_min = 0.05
+            isl.op_prob = 0.8 * isl.op_prob + 0.2 * (p_min + (1 - n_ops * p_min) * target)
+            isl.op_prob /= isl.op_prob.sum()
+
+    @staticmethod
+    def _adapt_island(isl: IslandState) -> None:
+        """Tournament size from diversity; elite fraction from progress."""
+        best = float(isl.scores.min())
+        improved = not isl.best_history or best < isl.best_history[-1] - 1e-12
+        isl.best_history.append(best)
+        div = _diversity(isl.genes)
+        if div > 0.25:
+            isl.tournament = min(isl.tournament + 1, 8)
+        elif div < 0.08:
+            isl.tournament = max(isl.tournament - 1, 2)
+        if improved:
+            isl.elite_frac = min(isl.elite_frac * 1.1, 0.25)
+        else:
+            isl.elite_frac = max(isl.elite_frac * 0.9, 0.04)
+        isl.best_history = isl.best_history[-50:]
+
+    @staticmethod
+    def _migrate(state: GAState) -> None:
+        """Ring migration: each island's best replaces its neighbour's worst."""
+        migrants = [
+            (
+                isl.genes[np.argmin(isl.scores)].copy(),
+                float(isl.scores.min()),
+                float(isl.rates[np.argmin(isl.scores)]),
+            )
+            for isl in state.islands
+        ]
+        for i, (g, s, r) in enumerate(migrants):
+            dst = state.islands[(i + 1) % len(state.islands)]
+            worst = int(np.argmax(dst.scores))
+            dst.genes[worst], dst.scores[worst], dst.rates[worst] = g, s, r
+        state.since_migration = 0
+
+    @staticmethod
+    def _adapt_migration(state: GAState) -> None:
+        """Migrate more often when every island stagnates, less often while they improve."""
+        stagnant = all(
+            len(isl.best_history) > 5 and isl.best_history[-6] - isl.best_history[-1] < 1e-4
+            for isl in state.islands
+        )
+        if stagnant:
+            state.migration_interval = max(2, state.migration_interval - 1)
+        else:
+            state.migration_interval = min(30, state.migration_interval + 1)
+
+    def _record(self, state: GAState) -> None:
+        row: dict[str, float] = {"generation": float(state.generation), "best": state.best_score}
+        for i, isl in enumerate(state.islands):
+            row[f"island{i}_best"] = float(isl.scores.min())
+            row[f"island{i}_mean"] = float(isl.scores.mean())
+            row[f"island{i}_worst"] = float(isl.scores.max())
+        allscores = np.concatenate([isl.scores for isl in state.islands])
+        row["mean"] = float(allscores.mean())
+        row["evaluations"] = float(state.evaluations)
+        state.history.append(row)
+
+
+# -- run directory -------------------------------------------------------------------
+
+CHECKPOINT = "checkpoint.pkl"
+HISTORY = "history.csv"
+
+
+def save_checkpoint(state: GAState, run_dir: Path) -> None:
+    """Atomic checkpoint: a kill at any moment leaves the previous one or the new one."""
+    tmp = run_dir / (CHECKPOINT + ".tmp")
+    with tmp.open("wb") as fh:
+        pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, run_dir / CHECKPOINT)
+
+
+def load_checkpoint(run_dir: Path) -> GAState:
+    """The last complete generation of a run."""
+    from .errors import ArtifactError
+
+    path = run_dir / CHECKPOINT
+    if not path.is_file():
+        raise ArtifactError(f"run directory '{run_dir}' has no {CHECKPOINT} to resume from")
+    try:
+        with path.open("rb") as fh:
+            state = pickle.load(fh)
+    except (pickle.UnpicklingError, EOFError, AttributeError) as exc:
+        raise ArtifactError(f"checkpoint '{path}' is unreadable: {exc}") from exc
+    if not isinstance(state, GAState):
+        raise ArtifactError(f"checkpoint '{path}' is not a gflqr-cas training checkpoint")
+    return state
+
+
+def write_history(state: GAState, run_dir: Path) -> Path:
+    """History as CSV: best / mean / worst per island per generation."""
+    path = run_dir / HISTORY
+    tmp = path.with_suffix(".tmp")
+    keys = list(state.history[0].keys())
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        for row in state.history:
+            w.writerow(
+                {
+                    k: (int(v) if k in ("generation", "evaluations") else f"{v:.10g}")
+                    for k, v in row.items()
+                }
+            )
+    os.replace(tmp, path)
+    return path
+
+
+def dump_json(obj: Any, path: Path) -> None:
+    """Write JSON atomically."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=float) + "\n")
+    os.replace(tmp, path)
+
+
+@dataclass
+class TrainOutcome:
+    """What a finished (or interrupted) run leaves."""
+
+    run_dir: Path
+    state: GAState
+    interrupted: bool
+    seconds: float
+
+
+def seed_chromosomes(shape: TreeShape, baseline: Baseline, count: int) -> np.ndarray:
+    """Chromosomes that reproduce typical optimal static LQR weights (a warm start).
+
+    Each puts every Q-rule consequent at the middle level and centres the bounds on
+    a quantile of the per-case optimal ``log10 q``; the GA then learns where to depart
+    from constant weights. Bids start at zero.
+    """
+    from .fuzzy import TreeParams, encode
+
+    grid = shape.bound_values
+    out = []
+    quantiles = np.linspace(0.2, 0.8, max(count, 1))
+    for qt in quantiles[:count]:
+        centre = np.quantile(baseline.log10_q, qt, axis=0)
+        lo = np.clip(centre - 1.0, shape.log10_min, shape.log10_max)
+        hi = np.clip(centre + 1.0, shape.log10_min, shape.log10_max)
+        lo_g = grid[np.abs(grid[:, None] - lo[None, :]).argmin(axis=0)]
+        hi_g = grid[np.abs(grid[:, None] - hi[None, :]).argmin(axis=0)]
+        bid_levels = shape.bid_level_values
+        q_levels = shape.q_level_values
+        params = TreeParams(
+            bid_consequents=np.full(
+                (shape.n_joints, shape.bid_rules), bid_levels[len(bid_levels) // 2]
+            ),
+            q_consequents=np.full((shape.n_q, shape.q_rules), q_levels[len(q_levels) // 2]),
+            log10_bounds=np.stack([lo_g, hi_g], axis=1),
+        )
+        out.append(encode(shape, params))
+    return np.array(out, dtype=np.int64)
+
+
+def run_training(
+    system: System,
+    shape: TreeShape,
+    cases: list[Case],
+    baseline: Baseline,
+    settings: GASettings,
+    run_dir: Path,
+    *,
+    resume: bool = False,
+    map: Map | None = None,
+    progress: Callable[[GAState, GASettings], None] | None = None,
+    on_generation: Callable[[GAState], None] | None = None,
+) -> TrainOutcome:
+    """Train, checkpointing after every generation; Ctrl-C/SIGTERM stop cleanly.
+
+    With ``resume`` the run continues from ``run_dir``'s checkpoint (to
+    ``settings.generations`` in total) and goes on exactly as if never stopped.
+    """
+    import signal
+    import time
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    evaluator = Evaluator(system, shape, cases, baseline, map=map)
+    seeds = seed_chromosomes(shape, baseline, count=min(settings.islands, 4))
+    ga = GeneticAlgorithm(shape, settings, evaluator, seeds=seeds)
+    t0 = time.monotonic()
+
+    def _term(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        signal.signal(signal.SIGTERM, _term)
+    except ValueError:  # not the main thread: leave signals alone
+        previous = None
+    interrupted = False
+    try:
+        if resume:
+            state = load_checkpoint(run_dir)
+        else:
+            state = ga.initial_state()
+            save_checkpoint(state, run_dir)
+            write_history(state, run_dir)
+            if on_generation:
+                on_generation(state)
+        while state.generation < settings.generations:
+            if progress:
+                progress(state, settings)
+            state = ga.step(state)
+            save_checkpoint(state, run_dir)
+            write_history(state, run_dir)
+            if on_generation:
+                on_generation(state)
+        if progress:
+            progress(state, settings)
+    except KeyboardInterrupt:
+        interrupted = True
+        state = load_checkpoint(run_dir)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    return TrainOutcome(run_dir, state, interrupted, time.monotonic() - t0)
