@@ -112,7 +112,7 @@ def lqr_gain(system: System, xstar: np.ndarray, q: np.ndarray) -> np.ndarray:
 
     A, B = system.linearize(np.asarray(xstar, dtype=float))
     R = system.cfg.lqr.r * np.eye(system.n)
-    K, _P = care.solve_care(A, B, np.diag(np.asarray(q, dtype=float)), R)
+    _P, K = care.solve_care(A, B, np.diag(np.asarray(q, dtype=float)), R)
     return K
 
 

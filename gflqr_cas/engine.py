@@ -116,6 +116,7 @@ class BatchResult:
     cost: np.ndarray
     iac: np.ndarray  # (n_runs, nu)
     tau_var: np.ndarray  # (n_runs, nu)
+    cold_solves: np.ndarray  # (n_runs,) steps that used the cold law (step 0 and fallbacks)
     states: np.ndarray | None = None  # (n_traj, max_steps + 1, nx), NaN after the stop
     torques: np.ndarray | None = None  # (n_traj, max_steps, nu)
     aux: np.ndarray | None = None  # (n_traj, max_steps, naux)
@@ -153,6 +154,7 @@ def concat(results: Iterable[BatchResult]) -> BatchResult:
         cost=np.concatenate([p.cost for p in parts]),
         iac=np.concatenate([p.iac for p in parts]),
         tau_var=np.concatenate([p.tau_var for p in parts]),
+        cold_solves=np.concatenate([p.cold_solves for p in parts]),
         states=first.states,
         torques=first.torques,
         aux=first.aux,
@@ -259,7 +261,7 @@ class Engine:
         xsa = self._check("xstar", xstar, self.nx, n)
         ca_ = self._check("ctrl", ctrl, self.nctrl, n)
         pa = self._check("plant", plant, self.nplant, n)
-        ncol = _COL_IAC + 2 * self.nu
+        ncol = _COL_IAC + 2 * self.nu + 1
         out = np.zeros((n, ncol))
         ms = self.sim.max_steps
         nt = min(n_traj, n)
@@ -294,6 +296,7 @@ class Engine:
             cost=out[:, _COL_COST].copy(),
             iac=out[:, _COL_IAC : _COL_IAC + nu].copy(),
             tau_var=out[:, _COL_IAC + nu : _COL_IAC + 2 * nu].copy(),
+            cold_solves=out[:, _COL_IAC + 2 * nu].astype(np.int32),
             states=tx[:nt] if nt else None,
             torques=tt[:nt] if nt else None,
             aux=ta[:nt, :, : self.naux] if nt else None,

@@ -25,7 +25,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -164,10 +164,27 @@ def explain_text(ctrl: TrainedController) -> str:
     lines.append(f"  tau_max = {_summarise(m.get('tau_max', []))} N m")
     lines.append(f"  gravity = {_summarise(m.get('gravity', []))} m/s^2")
     lines.append("")
-    lines.append("Settings (SI units: s, rad, N m)")
+    lines.append("Settings (SI units: s, rad, N m; none = the default: paper arm, URDF efforts)")
     cfg = ctrl.config.to_dict()
     for section in ("plant", "sim", "lqr"):
         lines.append(_settings_line(section, cfg[section]))
+    lines.append("")
+    # The conventions a reader needs to turn the rule tables into torques.
+    sh = ctrl.shape
+    n = sh.n_joints
+    lines.append("Control law (every step)")
+    lines.append(
+        "  errors: e_i = θ*_i - θ_i [rad], ė_i = -θ̇_i [rad/s]; bid inputs "
+        f"e_i/E, ė_i/V with E = {_fmt(sh.error_scale)} rad, V = {_fmt(sh.rate_scale)} rad/s, "
+        "clipped to [-1, 1]"
+    )
+    states = [f"θ{i + 1}" for i in range(n)] + [f"θ̇{i + 1}" for i in range(n)]
+    lines.append(
+        f"  Q = diag(q1..q{sh.n_q}) on the state [{', '.join(states)}]; "
+        f"R = {_fmt(ctrl.config.lqr.r)} I; CARE re-solved with this step's Q, linearised at the "
+        f"{ctrl.config.lqr.linearize}"
+    )
+    lines.append("  tau = sat(-K (x - x*)), K = R^-1 B^T P, |tau_i| <= tau_max_i")
     lines.append("")
     lines.append(f"Chromosome: {genes.size} genes, sha256 {digest}")
     lines.append("")
@@ -333,7 +350,11 @@ def _simulate(
         return batch.run(0)
     if backend == "casadi":
         steps = gflqr_steps(system, ctrl.shape)
-        return simulate(steps, x0, xstar, ctrl.vector, plant, system.cfg.sim, system.tau_max)
+        # cast: rollout.Steps declares settable attributes, StepFunctions is frozen;
+        # simulate only reads them.
+        return simulate(
+            cast(Any, steps), x0, xstar, ctrl.vector, plant, system.cfg.sim, system.tau_max
+        )
     raise ValueError(f"backend must be 'engine' or 'casadi', got {backend!r}")
 
 
@@ -400,7 +421,13 @@ def compute_trace(
     aux = np.asarray(result.extras.get("aux", np.zeros((0, 4 * n))), dtype=np.float64)
     aux = aux.reshape(steps, -1) if steps else np.zeros((0, 4 * n))
     check_trace(
-        ctrl.shape, ctrl.params, states, xstar, aux, tau, system.tau_max,
+        ctrl.shape,
+        ctrl.params,
+        states,
+        xstar,
+        aux,
+        tau,
+        system.tau_max,
         saturate=system.cfg.plant.saturate,
     )
     e, edot = _errors(states, xstar, n)
@@ -416,7 +443,7 @@ def compute_trace(
     return Trace(
         result=result,
         xstar=xstar,
-        t=np.arange(steps) * system.cfg.sim.dt,
+        t=np.arange(steps, dtype=np.float64) * system.cfg.sim.dt,
         states=states,
         inputs=inputs,
         bids=aux[:, :n].copy(),
@@ -482,9 +509,7 @@ def write_trace(tr: Trace, shape: TreeShape, path: str | Path) -> Path:
     """
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    names = [f"bid{i + 1}" for i in range(shape.n_joints)] + [
-        f"q{j + 1}" for j in range(shape.n_q)
-    ]
+    names = [f"bid{i + 1}" for i in range(shape.n_joints)] + [f"q{j + 1}" for j in range(shape.n_q)]
     deg = np.degrees(tr.states)
     with out.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)

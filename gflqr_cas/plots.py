@@ -1,17 +1,35 @@
-"""Figures (SPEC §8). Matplotlib with the non-interactive Agg backend: files, not windows."""
+"""Figures (SPEC §8). Matplotlib with the non-interactive Agg backend: files, not windows.
+
+* :func:`plot_trajectories` — states and torques of runs of one case;
+* :func:`plot_comparison` — the paper's case, GF-LQR against optimal static LQR;
+* :func:`plot_surfaces` — the six control surfaces of the fuzzy tree;
+* :func:`plot_training_history` — score per generation;
+* :func:`plot_robustness` — histograms of the Monte Carlo study.
+
+Every function writes one file (format by extension) and returns its path.
+"""
 
 from __future__ import annotations
 
+import csv
+import math
+import re
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+from numpy.typing import ArrayLike, NDArray
 
+from .fuzzy import TreeParams, TreeShape, membership_numpy, mf_centres, mf_labels
 from .rollout import RolloutResult
+
+FloatArray = NDArray[np.float64]
 
 _STATE_LABELS = (
     (r"$\theta_1$", "deg"),
@@ -27,21 +45,31 @@ def plot_trajectories(
     dt: float,
     path: str | Path,
     title: str = "",
+    tau_max: ArrayLike | None = None,
 ) -> Path:
     """States and applied torques of one or more runs of the same case, one figure.
 
     Parameters
     ----------
-    runs:
+    runs : mapping of str to RolloutResult
         Label (e.g. "GF-LQR", "optimal LQR") to a run with its trajectory kept.
-    xstar:
+    xstar : numpy.ndarray, shape (4,)
         Target state (rad, rad/s), drawn as dashed lines.
-    dt:
+    dt : float
         Control period (s), to put time on the x axis.
-    path:
+    path : str or pathlib.Path
         Output image (PNG, SVG or PDF by extension).
+    title : str
+        Figure title.
+    tau_max : array_like, shape (2,), optional
+        Torque limits (N m), drawn as dotted lines on the torque axes.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
     """
-    fig, axes = plt.subplots(3, 2, figsize=(10, 8.5), sharex=True)
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
     state_axes = [axes[0, 0], axes[0, 1], axes[1, 0], axes[1, 1]]
     for label, run in runs.items():
         if run.states is None or run.torques is None:
@@ -51,6 +79,7 @@ def plot_trajectories(
             ax.plot(t, np.degrees(run.states[:, i]), label=label)
         tt = np.arange(run.torques.shape[0]) * dt
         for j in range(run.torques.shape[1]):
+            # Zero-order hold: each torque is applied over [t_k, t_k + dt).
             axes[2, j].step(tt, run.torques[:, j], where="post", label=label)
     for i, ax in enumerate(state_axes):
         name, unit = _STATE_LABELS[i]
@@ -58,14 +87,554 @@ def plot_trajectories(
         ax.set_ylabel(f"{name} [{unit}]")
         ax.grid(alpha=0.3)
     for j in range(2):
-        axes[2, j].set_ylabel(rf"$\tau_{j + 1}$ [N m]")
+        if tau_max is not None:
+            lim = float(np.asarray(tau_max, dtype=np.float64)[j])
+            for sign in (-1.0, 1.0):
+                axes[2, j].axhline(
+                    sign * lim,
+                    color="gray",
+                    ls=":",
+                    lw=0.9,
+                    label=r"$\pm\tau_{max}$" if sign > 0 else None,
+                )
+        axes[2, j].set_ylabel(rf"$\tau_{j + 1}$ (applied) [N m]")
         axes[2, j].set_xlabel("time [s]")
         axes[2, j].grid(alpha=0.3)
     axes[0, 0].legend(loc="best", fontsize=8)
+    if tau_max is not None:
+        # The runs are already named in the first legend; here only the limit line.
+        limit = [h for h in axes[2, 0].get_lines() if h.get_label().startswith("$\\pm")]
+        axes[2, 0].legend(handles=limit, loc="lower right", fontsize=8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    return _save(fig, path)
+
+
+# ---------------------------------------------------------------------------
+# FIS control surfaces
+# ---------------------------------------------------------------------------
+
+_Q_MEANING = (r"$\theta_1$", r"$\theta_2$", r"$\dot\theta_1$", r"$\dot\theta_2$")
+
+
+def _tsk_grid(x: FloatArray, y: FloatArray, consequents: FloatArray, n: int) -> FloatArray:
+    """Output of one two-input zero-order TSK system over a grid (product AND).
+
+    Rule ``r = i*n + j`` is "input 1 is MF_i AND input 2 is MF_j" (fuzzy module
+    convention); the memberships form a partition of unity, so no normalisation.
+    """
+    m1 = membership_numpy(x, n)  # (..., n)
+    m2 = membership_numpy(y, n)
+    c = np.asarray(consequents, dtype=np.float64).reshape(n, n)
+    return np.asarray(np.einsum("...i,ij,...j->...", m1, c, m2))
+
+
+def fis_surface(
+    shape: TreeShape, params: TreeParams, system: str, points: int = 201
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """One fuzzy system's output over its two inputs, on a regular grid.
+
+    Parameters
+    ----------
+    shape : TreeShape
+        The tree structure.
+    params : TreeParams
+        The trained values.
+    system : str
+        ``'bid1'``, ``'bid2'`` (output: the bid over ``(e_i/E, ė_i/V)``) or
+        ``'q1'`` … ``'q4'`` (output: ``log10 q_j`` over ``(bid1, bid2)``).
+    points : int
+        Grid points per axis over ``[-1, 1]``.
+
+    Returns
+    -------
+    x, y : numpy.ndarray, shape (points,)
+        Input 1 and input 2 values.
+    z : numpy.ndarray, shape (points, points)
+        ``z[iy, ix]``: output at ``(x[ix], y[iy])`` (image layout).
+    """
+    params.validate(shape)
+    g = np.linspace(-1.0, 1.0, int(points))
+    xx, yy = np.meshgrid(g, g)  # xx[iy, ix] = g[ix]
+    if system.startswith("bid"):
+        i = int(system[3:]) - 1
+        if not 0 <= i < shape.n_joints:
+            raise ValueError(f"no system '{system}' in a tree with {shape.n_joints} joints")
+        z = _tsk_grid(xx, yy, params.bid_consequents[i], shape.bid_mfs)
+    elif system.startswith("q"):
+        j = int(system[1:]) - 1
+        if not 0 <= j < shape.n_q:
+            raise ValueError(f"no system '{system}' in a tree with {shape.n_q} Q systems")
+        s = _tsk_grid(xx, yy, params.q_consequents[j], shape.q_mfs)
+        lo, hi = params.log10_bounds[j]
+        z = lo + (hi - lo) * s
+    else:
+        raise ValueError(f"system must be 'bid<i>' or 'q<j>', got {system!r}")
+    return g, g, z
+
+
+def _mf_axes(ax: Any, n: int) -> None:
+    """Ticks at the membership-function centres, labelled with their linguistic names.
+
+    The dotted grid through them is the rule grid: at each crossing exactly one rule
+    fires, so the surface there equals that rule's consequent, and the label pair
+    names the rule ("IF in1 is NM AND in2 is PS") as explain_text prints it.
+    """
+    centres = mf_centres(n)
+    short = mf_labels(n, short=True)
+    ax.set_xticks(centres, [f"{lab}\n{c:.2g}" for lab, c in zip(short, centres, strict=True)])
+    ax.set_yticks(centres, [f"{lab} {c:.2g}" for lab, c in zip(short, centres, strict=True)])
+    ax.tick_params(labelsize=7)
+    ax.grid(color="k", lw=0.4, ls=":", alpha=0.6)
+
+
+def _scale_text(value: float, unit: str) -> str:
+    # The default scales are pi; "π rad" reads better than "3.142 rad".
+    if math.isclose(value, math.pi, rel_tol=1e-12):
+        return f"π {unit}"
+    return f"{value:.4g} {unit}"
+
+
+def plot_surfaces(shape: TreeShape, params: TreeParams, path: str | Path) -> Path:
+    """The six FIS control surfaces of SPEC §8 in one figure.
+
+    Parameters
+    ----------
+    shape : TreeShape
+        The tree structure.
+    params : TreeParams
+        The trained values (e.g. ``TrainedController.params``).
+    path : str or pathlib.Path
+        Output image (PNG, SVG or PDF by extension).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Notes
+    -----
+    Top row: the bid of each joint over ``(e_i/E, ė_i/V)``, colour on ``[-1, 1]``.
+    Then the four Q systems: ``log10 q_j`` over ``(bid1, bid2)``, each coloured
+    over its own trained bounds ``[lo_j, hi_j]``. Inputs beyond ``±1`` are
+    clipped by the tree, so the surfaces cover everything the tree can output.
+    Dotted lines mark the membership-function centres (the rule grid).
+    """
+    params.validate(shape)
+    n = shape.n_joints
+    nq = shape.n_q
+    rows = 1 + (nq + 1) // 2
+    fig, axes = plt.subplots(rows, 2, figsize=(10.5, 4.1 * rows), squeeze=False)
+    e_lab = "E = " + _scale_text(float(shape.error_scale), "rad")
+    v_lab = "V = " + _scale_text(float(shape.rate_scale), "rad/s")
+    for i in range(n):
+        ax = axes[0, i]
+        x, y, z = fis_surface(shape, params, f"bid{i + 1}")
+        im = ax.pcolormesh(x, y, z, cmap="coolwarm", vmin=-1.0, vmax=1.0, shading="auto")
+        # Bid surfaces have plateaus exactly at consequent levels (0, ±0.5, ...): a
+        # contour at such a level traces rounding noise across the plateau. Rounding
+        # off the noise and lifting the levels by 1e-9 puts the line on the
+        # plateau's edge instead.
+        bid_levels = {v + 1e-9: f"{v:.1f}" for v in (-0.5, 0.0, 0.5)}
+        cs = ax.contour(x, y, np.round(z, 12), levels=list(bid_levels), colors="k", linewidths=0.7)
+        ax.clabel(cs, fmt=bid_levels, fontsize=7)
+        _mf_axes(ax, shape.bid_mfs)
+        ax.set_xlabel(rf"$e_{i + 1}/E$ [-]  ($e = \theta^* - \theta$, {e_lab})")
+        ax.set_ylabel(rf"$\dot e_{i + 1}/V$ [-]  ({v_lab})")
+        ax.set_title(f"Layer 1: bid{i + 1} (joint {i + 1}), {shape.bid_rules} rules")
+        fig.colorbar(im, ax=ax, label=f"bid{i + 1} [-]")
+    for j in range(nq):
+        ax = axes[1 + j // 2, j % 2]
+        x, y, z = fis_surface(shape, params, f"q{j + 1}")
+        lo, hi = (float(v) for v in params.log10_bounds[j])
+        # A constant q (lo == hi) still needs a non-empty colour range.
+        vmin, vmax = (lo, hi) if hi - lo > 1e-12 else (lo - 0.5, hi + 0.5)
+        im = ax.pcolormesh(x, y, z, cmap="viridis", vmin=vmin, vmax=vmax, shading="auto")
+        if hi - lo > 1e-12 and np.ptp(z) > 1e-12:
+            # Unlabelled iso-lines (the colour bar gives values): labels on the many
+            # small closed contours of a 49-rule surface were unreadable.
+            levels = np.linspace(lo, hi, 6)[1:-1]
+            ax.contour(x, y, z, levels=levels, colors="w", linewidths=0.5, alpha=0.7)
+        _mf_axes(ax, shape.q_mfs)
+        ax.set_xlabel("bid1 [-]")
+        ax.set_ylabel("bid2 [-]")
+        meaning = _Q_MEANING[j] if j < len(_Q_MEANING) else f"state {j + 1}"
+        ax.set_title(
+            f"Layer 2: q{j + 1} (weight on {meaning}), "
+            rf"$q \in [10^{{{lo:.3g}}}, 10^{{{hi:.3g}}}]$"
+        )
+        fig.colorbar(im, ax=ax, label=rf"$\log_{{10}}\,q_{j + 1}$")
+    for k in range(nq, 2 * (rows - 1)):
+        axes[1 + k // 2, k % 2].set_visible(False)
+    for ax in axes.flat:
+        ax.set_aspect("equal")
+        ax.set_xlim(-1, 1)
+        ax.set_ylim(-1, 1)
+    fig.suptitle(
+        "GF-LQR fuzzy tree: control surfaces "
+        "(ticks and dotted grid: membership-function centres, i.e. the rules)"
+    )
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.98))
+    return _save(fig, path)
+
+
+def _save(fig: Any, path: str | Path, dpi: int = 120) -> Path:
     out = Path(path)
-    fig.savefig(out, dpi=120)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out
+
+
+# ---------------------------------------------------------------------------
+# Training history
+# ---------------------------------------------------------------------------
+
+#: The paper's reported GF-LQR score (SPEC §2).
+PAPER_SCORE = 0.815
+
+_ISLAND_COL = re.compile(r"^island(\d+)_(best|mean|worst)$")
+
+
+def _read_history(source: str | Path | Mapping[str, ArrayLike]) -> dict[str, FloatArray]:
+    if isinstance(source, Mapping):
+        return {str(k): np.asarray(v, dtype=np.float64) for k, v in source.items()}
+    p = Path(source)
+    if not p.is_file():
+        raise FileNotFoundError(f"training history '{p}' does not exist")
+    with p.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames is None:
+            raise ValueError(f"training history '{p}' is empty")
+        rows = list(reader)
+        names = list(reader.fieldnames)
+    try:
+        return {k: np.array([float(r[k]) for r in rows], dtype=np.float64) for k in names}
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"training history '{p}' has a non-numeric value: {exc}") from exc
+
+
+def plot_training_history(
+    history: str | Path | Mapping[str, ArrayLike], path: str | Path, title: str = ""
+) -> Path:
+    """Score per generation: best and mean of each island and the overall best.
+
+    Parameters
+    ----------
+    history : str, pathlib.Path or mapping of str to array_like
+        ``history.csv`` of a training run (:func:`gflqr_cas.training.write_history`)
+        or the same columns as arrays: ``generation``, ``best`` (overall best so
+        far), optional ``mean`` (over all chromosomes) and per island
+        ``island<k>_best``, ``island<k>_mean`` (``island<k>_worst`` is ignored).
+    path : str or pathlib.Path
+        Output image.
+    title : str
+        Figure title (default: a description of the score).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Notes
+    -----
+    The score is the mean over cases of ``J / J_LQR*`` (SPEC §2): 1 is optimal
+    static LQR, the paper reaches 0.815. The y axis is logarithmic when the scores
+    span more than a decade (early generations of random trees score far above 1).
+    """
+    h = _read_history(history)
+    if "best" not in h:
+        raise ValueError("training history needs a 'best' column (overall best score)")
+    best = h["best"]
+    gen = h.get("generation", np.arange(best.size, dtype=np.float64))
+    islands = sorted({int(m.group(1)) for k in h if (m := _ISLAND_COL.match(k)) is not None})
+    fig, ax = plt.subplots(figsize=(9, 5.2))
+    colours = plt.get_cmap("tab10")
+    finite: list[FloatArray] = [best]
+    for k in islands:
+        c = colours(k % 10)
+        if f"island{k}_best" in h:
+            ax.plot(gen, h[f"island{k}_best"], color=c, lw=1.0, label=f"island {k}: best")
+            finite.append(h[f"island{k}_best"])
+        if f"island{k}_mean" in h:
+            ax.plot(
+                gen,
+                h[f"island{k}_mean"],
+                color=c,
+                lw=0.8,
+                ls="--",
+                alpha=0.7,
+                label=f"island {k}: mean",
+            )
+            finite.append(h[f"island{k}_mean"])
+    if not islands and "mean" in h:
+        ax.plot(gen, h["mean"], color="tab:blue", lw=0.8, ls="--", label="population mean")
+        finite.append(h["mean"])
+    ax.plot(gen, best, color="k", lw=2.2, label=f"overall best (last {best[-1]:.4g})")
+    ax.axhline(1.0, color="tab:red", lw=1.2, ls="-.", label="optimal static LQR (1.0)")
+    ax.axhline(
+        PAPER_SCORE, color="tab:green", lw=1.2, ls=":", label=f"paper GF-LQR ({PAPER_SCORE})"
+    )
+    vals = np.concatenate([v[np.isfinite(v) & (v > 0)] for v in finite] + [np.array([PAPER_SCORE])])
+    if vals.max() / vals.min() > 10.0:
+        ax.set_yscale("log")
+        # Plain numbers on 1-2-5 ticks ("10^0" alone does not let one read 0.85); over
+        # two decades or less, finer ones, so the region near 0.8-1 is labelled too.
+        decades = math.log10(float(vals.max()) / float(vals.min()))
+        subs = (1.0, 2.0, 5.0) if decades > 2.0 else (1.0, 1.5, 2.0, 3.0, 5.0, 8.0)
+        ax.yaxis.set_major_locator(LogLocator(base=10.0, subs=subs))
+        ax.yaxis.set_minor_locator(
+            LogLocator(base=10.0, subs=tuple(float(k) for k in range(1, 10)))
+        )
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel("generation")
+    ax.set_ylabel(r"score: mean over cases of $J / J^{LQR*}$ [-]")
+    ax.set_title(title or "GF-LQR training history (lower is better; < 1 beats optimal LQR)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="upper right", fontsize=8, ncol=2 if len(islands) > 2 else 1)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+# ---------------------------------------------------------------------------
+# One case compared
+# ---------------------------------------------------------------------------
+
+
+def _run_label(name: str, run: RolloutResult) -> str:
+    verdict = f"Ts = {run.ts:.3g} s" if run.success else f"failed ({run.status.name.lower()})"
+    return f"{name}: {verdict}, J = {run.cost:.4g}"
+
+
+def plot_comparison(
+    gflqr_run: RolloutResult,
+    lqr_run: RolloutResult,
+    xstar: ArrayLike,
+    dt: float,
+    path: str | Path,
+    tau_max: ArrayLike | None = None,
+) -> Path:
+    """States and torques of GF-LQR against optimal static LQR for one case (SPEC §8).
+
+    Parameters
+    ----------
+    gflqr_run, lqr_run : RolloutResult
+        The two runs of the same case, trajectories kept (the paper's case is
+        start ``(180°, 0°)``, target ``(90°, 45°)``).
+    xstar : array_like, shape (4,)
+        Target state (rad, rad/s).
+    dt : float
+        Control period (s).
+    path : str or pathlib.Path
+        Output image.
+    tau_max : array_like, shape (2,), optional
+        Torque limits (N m), drawn as dotted lines.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
+    xs = np.asarray(xstar, dtype=np.float64)
+    if gflqr_run.states is None:
+        raise ValueError("run 'GF-LQR' was simulated without keeping its trajectory")
+    start = np.degrees(gflqr_run.states[0, :2])
+    target = np.degrees(xs[:2])
+    title = (
+        f"Start ({start[0]:g}°, {start[1]:g}°) → target ({target[0]:g}°, {target[1]:g}°): "
+        "GF-LQR vs optimal static LQR"
+    )
+    runs = {_run_label("GF-LQR", gflqr_run): gflqr_run, _run_label("optimal LQR", lqr_run): lqr_run}
+    return plot_trajectories(runs, xs, dt, path, title=title, tau_max=tau_max)
+
+
+# ---------------------------------------------------------------------------
+# Robustness
+# ---------------------------------------------------------------------------
+
+_ROBUST_NAMES = {0: "GF-LQR", 1: "optimal LQR"}
+
+#: (column, axis label, unit for the legend's median)
+_METRICS = (
+    ("Ts", "settling time $T_s$ [s]", "s"),
+    ("IAC1", r"$IAC_1 = \sum |\tau_1|\,dt$ [N m s]", "N m s"),
+    ("IAC2", r"$IAC_2 = \sum |\tau_2|\,dt$ [N m s]", "N m s"),
+    ("var1", r"control variance var($\tau_1$) [N$^2$ m$^2$]", "N² m²"),
+    ("var2", r"control variance var($\tau_2$) [N$^2$ m$^2$]", "N² m²"),
+)
+
+#: The paper's success rates (SPEC §7), drawn beside ours.
+PAPER_SUCCESS = {"GF-LQR": 1.0, "optimal LQR": 0.898}
+
+
+def _metric_column(cols: Mapping[str, Any], key: str) -> FloatArray | None:
+    """``Ts``, ``IAC<i>``, ``var<i>`` from either column layout (``None`` if absent)."""
+    if key in cols:
+        return np.asarray(cols[key], dtype=np.float64)
+    # Per-joint columns may come as one (n, n_joints) array, as BatchResult holds them.
+    wide = {"IAC": ("iac", "IAC"), "var": ("tau_var",)}.get(key[:-1], ())
+    for name in wide:
+        if name in cols:
+            return np.asarray(cols[name], dtype=np.float64)[..., int(key[-1]) - 1]
+    return None
+
+
+def _pair_study_table(
+    table: Mapping[str, Any],
+) -> tuple[dict[str, dict[str, Any]], dict[str, float]]:
+    """Split the study's long table per controller, rows paired by ``(case, draw)``.
+
+    Returns the paired columns per controller and each one's success rate over all
+    its runs (paired or not).
+    """
+    ctrl = np.asarray(table["controller"])
+    key = np.asarray(table["case"], dtype=np.int64) * 10_000_000 + np.asarray(
+        table["draw"], dtype=np.int64
+    )
+    per: dict[str, dict[str, Any]] = {}
+    rates: dict[str, float] = {}
+    for cid in sorted(int(c) for c in np.unique(ctrl)):
+        m = ctrl == cid
+        name = _ROBUST_NAMES.get(cid, f"controller {cid}")
+        rates[name] = float(np.asarray(table["success"], dtype=bool)[m].mean())
+        order = np.argsort(key[m], kind="stable")
+        per[name] = {c: np.asarray(v)[m][order] for c, v in table.items()}
+        per[name]["_key"] = key[m][order]
+    common: NDArray[np.int64] | None = None
+    for cols in per.values():
+        common = cols["_key"] if common is None else np.intersect1d(common, cols["_key"])
+    if common is None:
+        raise ValueError("the robustness table has no runs")
+    for cols in per.values():
+        idx = np.searchsorted(cols["_key"], common)
+        for c in list(cols):
+            cols[c] = cols[c][idx]
+    return per, rates
+
+
+def _robust_groups(
+    table: Mapping[str, Any],
+) -> tuple[dict[str, dict[str, FloatArray]], dict[str, float], int, int]:
+    """Per controller: the metrics over the runs every controller finishes.
+
+    Returns ``(metrics, success_rates, n_paired, n_both)``; the rates are over all
+    runs of each controller.
+    """
+    if "controller" in table:
+        src, rates = _pair_study_table(table)
+    else:
+        src = {str(name): dict(cols) for name, cols in table.items()}
+        rates = {}
+    lengths = {len(np.asarray(cols["Ts"])) for cols in src.values()}
+    if len(lengths) != 1:
+        raise ValueError(f"controllers must have the same number of runs, got {sorted(lengths)}")
+    n_paired = lengths.pop()
+    both = np.ones(n_paired, dtype=bool)
+    for name, cols in src.items():
+        ok = np.asarray(cols.get("success", np.ones(n_paired, dtype=bool)), dtype=bool)
+        rates.setdefault(name, float(ok.mean()) if ok.size else float("nan"))
+        both &= ok
+    metrics: dict[str, dict[str, FloatArray]] = {}
+    for name, cols in src.items():
+        metrics[name] = {}
+        for k, _label, _unit in _METRICS:
+            col = _metric_column(cols, k)
+            if col is not None:
+                metrics[name][k] = col[both]
+    return metrics, rates, n_paired, int(both.sum())
+
+
+def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "") -> Path:
+    """Histograms of settling time, IAC and control variance, GF-LQR vs optimal LQR.
+
+    Parameters
+    ----------
+    table : mapping
+        Either the robustness study's columns (:func:`gflqr_cas.robustness.run_study`:
+        ``case``, ``draw``, ``controller`` (0 GF-LQR, 1 optimal LQR), ``success``,
+        ``Ts``, ``IAC1``, ``IAC2``, ``var1``, ``var2``; runs are paired by
+        ``(case, draw)``), or one mapping per controller, label to columns
+        ``Ts``, ``IAC1``, ``IAC2``, ``var1``, ``var2`` (or ``iac``/``tau_var`` of
+        shape ``(n, 2)``) and optional ``success``, the same runs in the same order.
+    path : str or pathlib.Path
+        Output image.
+    title : str
+        Figure title (default: run counts).
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Notes
+    -----
+    Only runs every controller finishes are histogrammed (SPEC §7), on bins shared
+    by the controllers; the legend gives each one's median, and a last panel the
+    success rates over all runs.
+    """
+    metrics, rates, n_paired, n_both = _robust_groups(table)
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
+    flat = list(axes.flat)
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:red")
+    for ax, (k, label, unit) in zip(flat, _METRICS, strict=False):
+        data = {name: m[k] for name, m in metrics.items() if k in m}
+        allv = np.concatenate([v[np.isfinite(v)] for v in data.values()]) if data else np.array([])
+        if allv.size == 0:
+            ax.text(
+                0.5,
+                0.5,
+                "no runs finished by all",
+                ha="center",
+                va="center",
+                transform=ax.transAxes,
+            )
+        else:
+            lo, hi = float(allv.min()), float(allv.max())
+            bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 41)
+            for c, (name, v) in zip(colours, data.items(), strict=False):
+                med = float(np.median(v)) if v.size else float("nan")
+                ax.hist(
+                    v, bins=bins, color=c, alpha=0.45, label=f"{name} (median {med:.3g} {unit})"
+                )
+                ax.hist(v, bins=bins, color=c, histtype="step", lw=1.2)
+                ax.axvline(med, color=c, ls="--", lw=1.0)
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+        # Variances reach 1e4-1e5: an offset exponent keeps tick labels from colliding.
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useMathText=True)
+        ax.grid(alpha=0.3)
+        if data and allv.size:
+            ax.legend(fontsize=8, loc="best")
+    ax = flat[len(_METRICS)]
+    names = list(rates)
+    pct = [100.0 * rates[n] for n in names]
+    bars = ax.bar(names, pct, color=colours[: len(names)], alpha=0.7)
+    for b, rate in zip(bars, pct, strict=True):
+        # Inside the bar: above it would collide with the paper's marker at 100 %.
+        ax.text(
+            b.get_x() + b.get_width() / 2,
+            rate / 2,
+            f"{rate:.1f} %",
+            ha="center",
+            va="center",
+            color="k",
+            fontsize=11,
+            fontweight="bold",
+        )
+    for b, name in zip(bars, names, strict=True):
+        if name in PAPER_SUCCESS:
+            y = 100.0 * PAPER_SUCCESS[name]
+            x0, w = b.get_x(), b.get_width()
+            ax.hlines(y, x0 + 0.1 * w, x0 + 0.9 * w, colors="k", linestyles="--", lw=1.2)
+            ax.text(x0 + w / 2, y - 2, f"paper {y:.1f} %", ha="center", va="top", fontsize=8)
+    ax.set_ylim(0, 110)
+    ax.set_ylabel("success rate over all runs [%]")
+    ax.set_title("settled within $t_{max}$")
+    ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(
+        title or f"Robustness: {n_both} of {n_paired} paired runs finished by both controllers"
+    )
+    fig.tight_layout()
+    return _save(fig, path)

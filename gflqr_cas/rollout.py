@@ -128,8 +128,12 @@ def simulate(
             break
         if k == sim.max_steps:
             break
-        step = steps.first if k == 0 else steps.rest
-        x_next, tau, mem_next, ok, aux = step(x, xs, ctrl, plant, mem)
+        ok = 0.0
+        if k > 0:
+            x_next, tau, mem_next, ok, aux = steps.rest(x, xs, ctrl, plant, mem)
+        if k == 0 or float(ok) == 0.0:
+            # Step 0, or a warm-started law that failed its check: solve cold.
+            x_next, tau, mem_next, ok, aux = steps.first(x, xs, ctrl, plant, mem)
         if float(ok) == 0.0:
             status = Status.CARE_FAILED
             break

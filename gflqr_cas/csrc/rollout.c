@@ -4,6 +4,9 @@
  * appended to in one translation unit by gflqr_cas/engine.py.
  *
  * Step signature: (x, xstar, ctrl, plant, mem) -> (x_next, tau, mem_next, ok, aux).
+ * A later step whose law fails (ok == 0: for GF-LQR, the warm-started Riccati solve
+ * did not meet its residual tolerance because Q jumped) is redone with cl_first,
+ * the cold solve; only when that fails too does the run end as GF_CARE_FAILED.
  * Each run stops on its own at the first step where max_k |x_k - xstar_k| <= tol,
  * or after max_steps steps. No global state: every call works on its own stack
  * buffers, so concurrent calls from several threads are independent.
@@ -23,7 +26,7 @@
 #define GF_COL_STEPS 1
 #define GF_COL_TS 2
 #define GF_COL_COST 3
-#define GF_COL_IAC 4 /* then nu IAC columns, then nu torque-variance columns */
+#define GF_COL_IAC 4 /* then nu IAC columns, nu torque-variance columns, cold solves */
 
 typedef int (*gf_step_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
 
@@ -48,7 +51,7 @@ int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double
   gf_sizes(sz);
   const casadi_int nx = sz[0], nu = sz[1], nctrl = sz[2], nplant = sz[3], nmem = sz[4],
                    naux = sz[5];
-  const long ncol = GF_COL_IAC + 2 * nu;
+  const long ncol = GF_COL_IAC + 2 * nu + 1;
   casadi_int na1, nr1, ni1, nw1, na2, nr2, ni2, nw2;
   cl_first_work(&na1, &nr1, &ni1, &nw1);
   cl_rest_work(&na2, &nr2, &ni2, &nw2);
@@ -74,7 +77,7 @@ int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double
     memset(mem, 0, sizeof(double) * (size_t)nmem);
     for (casadi_int i = 0; i < nu; ++i) iac[i] = s1[i] = s2[i] = 0.0;
     int status = GF_TIMEOUT;
-    long k = 0;
+    long k = 0, cold = 0;
     double *tx = (r < n_traj) ? traj_x + r * (max_steps + 1) * nx : NULL;
     double *tt = (r < n_traj) ? traj_tau + r * max_steps * nu : NULL;
     double *ta = (r < n_traj) ? traj_aux + r * max_steps * naux : NULL;
@@ -93,7 +96,11 @@ int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double
       arg[0] = x; arg[1] = xs; arg[2] = ctrl + r * nctrl; arg[3] = plant + r * nplant;
       arg[4] = mem;
       res[0] = xn; res[1] = tau; res[2] = memn; res[3] = &ok; res[4] = aux;
-      if (k == 0) cl_first(arg, res, iw, w, 0); else cl_rest(arg, res, iw, w, 0);
+      if (k > 0) cl_rest(arg, res, iw, w, 0);
+      if (k == 0 || ok == 0.0) {
+        cl_first(arg, res, iw, w, 0);
+        ++cold;
+      }
       if (ok == 0.0) { status = GF_CARE_FAILED; break; }
       for (casadi_int i = 0; i < nu; ++i) {
         iac[i] += fabs(tau[i]);
@@ -123,6 +130,7 @@ int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double
       row[GF_COL_IAC + nu + i] = var > 0.0 ? var : 0.0;
     }
     row[GF_COL_COST] = cost;
+    row[GF_COL_IAC + 2 * nu] = (double)cold;
   }
   free(arg); free(res); free(iw); free(w); free(buf);
   return 0;
