@@ -28,7 +28,7 @@ import scipy.linalg as sla
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from gflqr_cas.care import WARM_ITERATIONS, care_function  # noqa: E402
+from gflqr_cas.care import WARM_ITERATIONS, care_function
 
 DRIVER = r"""
 #include <stdlib.h>
@@ -116,14 +116,14 @@ class CompiledSolve:
         drv.write_text(DRIVER)
         lib = workdir / f"lib{name}.so"
         cmd = (
-            f"gcc {cflags} -shared -fPIC -DFN={name} -DFN_WORK={name}_work "
-            f"-o {lib} {src} {drv} -lm"
+            f"gcc {cflags} -shared -fPIC -DFN={name} -DFN_WORK={name}_work -o {lib} {src} {drv} -lm"
         )
         subprocess.run(cmd, shell=True, check=True)
         self.lib = ctypes.CDLL(str(lib))
-        self.code_bytes = (
-            int(subprocess.run(["size", "-A", str(lib)], capture_output=True, text=True)
-                .stdout.split(".text")[1].split()[0])
+        self.code_bytes = int(
+            subprocess.run(["size", "-A", str(lib)], capture_output=True, text=True)
+            .stdout.split(".text")[1]
+            .split()[0]
         )
 
     def run(self, inputs: list[np.ndarray], nrep: int) -> tuple[np.ndarray, np.ndarray]:
@@ -137,8 +137,15 @@ class CompiledSolve:
         out = np.zeros((nprob, sum(parts)))
         times = np.zeros(nrep)
         rc = self.lib.bench(
-            nrep, nprob, len(cols), insz, ptrs, sum(parts), (ctypes.c_int * 3)(*parts),
-            out.ctypes.data_as(dp), times.ctypes.data_as(dp),
+            nrep,
+            nprob,
+            len(cols),
+            insz,
+            ptrs,
+            sum(parts),
+            (ctypes.c_int * 3)(*parts),
+            out.ctypes.data_as(dp),
+            times.ctypes.data_as(dp),
         )
         if rc:
             raise RuntimeError("C driver failed")
@@ -151,10 +158,15 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=301, help="timed repetitions of the batch")
     ap.add_argument("--scipy-calls", type=int, default=2000, help="timed scipy calls")
     ap.add_argument("--cflags", default="-O3", help="gcc flags (default -O3)")
-    ap.add_argument("--delta", type=float, default=1e-2,
-                    help="warm start: P_prev solves Q*(1+u), u uniform in [-delta, delta]")
-    ap.add_argument("--general", action="store_true",
-                    help="also time the general (unstructured) variants")
+    ap.add_argument(
+        "--delta",
+        type=float,
+        default=1e-2,
+        help="warm start: P_prev solves Q*(1+u), u uniform in [-delta, delta]",
+    )
+    ap.add_argument(
+        "--general", action="store_true", help="also time the general (unstructured) variants"
+    )
     args = ap.parse_args()
 
     probs = problems(args.problems, seed=1)
@@ -162,10 +174,12 @@ def main() -> None:
     rng = np.random.default_rng(2)
     ref = np.array([sla.solve_continuous_are(*p) for p in probs])
     cold_num = care_function(4, 2, structure="second_order")
-    P_prev = np.array([
-        np.array(cold_num(a, b, q * np.diag(1 + args.delta * rng.uniform(-1, 1, 4)), r)[0])
-        for a, b, q, r in zip(A, B, Q, R)
-    ])
+    P_prev = np.array(
+        [
+            np.array(cold_num(a, b, q * np.diag(1 + args.delta * rng.uniform(-1, 1, 4)), r)[0])
+            for a, b, q, r in zip(A, B, Q, R, strict=True)
+        ]
+    )
 
     structures = ["second_order"] + (["general"] if args.general else [])
     rows = []
@@ -180,8 +194,10 @@ def main() -> None:
                 ins = [A, B, Q, R] + ([P_prev] if warm else [])
                 times, out = cs.run(ins, args.reps)
                 P = out[:, :16].reshape(-1, 4, 4).transpose(0, 2, 1)
-                err = max(np.linalg.norm(P[i] - ref[i]) / np.linalg.norm(ref[i])
-                          for i in range(len(probs)))
+                err = max(
+                    np.linalg.norm(P[i] - ref[i]) / np.linalg.norm(ref[i])
+                    for i in range(len(probs))
+                )
                 label = f"{'warm' if warm else 'cold'} ({st}"
                 label += f", {WARM_ITERATIONS} Newton steps)" if warm else ")"
                 rows.append((label, times, err, f.n_instructions(), cs.code_bytes))
@@ -194,15 +210,21 @@ def main() -> None:
         t_sc[i] = time.perf_counter() - t0
     sc_us = float(np.median(t_sc)) * 1e6
 
-    print(f"n=4, m=2, {args.problems} problems x {args.reps} reps, gcc {args.cflags}, "
-          f"warm start delta={args.delta:g}")
-    print(f"{'solver':42s} {'median us':>10s} {'p10-p90 us':>14s} {'vs scipy':>9s} "
-          f"{'max rel err':>11s} {'ops':>6s} {'.text':>7s}")
+    print(
+        f"n=4, m=2, {args.problems} problems x {args.reps} reps, gcc {args.cflags}, "
+        f"warm start delta={args.delta:g}"
+    )
+    print(
+        f"{'solver':42s} {'median us':>10s} {'p10-p90 us':>14s} {'vs scipy':>9s} "
+        f"{'max rel err':>11s} {'ops':>6s} {'.text':>7s}"
+    )
     for label, times, err, nins, code in rows:
         med = float(np.median(times)) / 1e3
         p10, p90 = np.percentile(times, [10, 90]) / 1e3
-        print(f"{label:42s} {med:10.3f} {p10:6.3f}-{p90:6.3f} {sc_us / med:8.0f}x "
-              f"{err:11.1e} {nins:6d} {code:7d}")
+        print(
+            f"{label:42s} {med:10.3f} {p10:6.3f}-{p90:6.3f} {sc_us / med:8.0f}x "
+            f"{err:11.1e} {nins:6d} {code:7d}"
+        )
     print(f"{'scipy.linalg.solve_continuous_are':42s} {sc_us:10.1f}")
 
 

@@ -8,7 +8,9 @@
  *       -> (tau[N_JOINTS], mem_next[N_MEM], ok, aux[N_AUX])
  *
  * cl_first is the step after (re)initialisation (a cold Riccati solve), cl_rest
- * every later step (warm-started from mem, the last Riccati solution). tau is
+ * every later step (warm-started from mem, the last Riccati solution); a later
+ * step whose warm solve fails its check is redone with cl_first, as in the
+ * toolkit's own loop, and only a failed cold solve fails the step. tau is
  * the law's unsaturated torque clipped to +-tau_max, exactly as the toolkit's law
  * clips it, but with the limits as FMU parameters instead of constants.
  *
@@ -46,6 +48,8 @@ typedef struct {
   double mem[MEM_ALLOC];   /* the law's memory between steps (last Riccati solution) */
   long long started;       /* 0 until the first successful step: selects cl_first */
   long long steps;         /* successful steps since initialisation */
+  long long cold_solves;   /* steps that used cl_first (step 0 and fallbacks) */
+  long long reserved;
 } Data;
 
 size_t model_data_size(void) { return sizeof(Data); }
@@ -156,6 +160,7 @@ ModelStatus model_initialize(void *data, const ModelLogger *logger) {
   /* Initialisation ends with a fresh law: the next step is a cold solve. */
   d->started = 0;
   d->steps = 0;
+  d->cold_solves = 0;
   memset(d->mem, 0, sizeof d->mem);
   return MODEL_OK;
 }
@@ -181,6 +186,7 @@ ModelStatus model_do_step(void *data, void *work, double t, double h, const Mode
       return MODEL_DISCARD;
     }
   }
+  int d_cold = 0;
   LawWork s = law_work();
   unsigned char *p = (unsigned char *)work;
   const casadi_real **arg = (const casadi_real **)p;
@@ -212,7 +218,14 @@ ModelStatus model_do_step(void *data, void *work, double t, double h, const Mode
   res[2] = ok;
   res[3] = aux;
   *ok = 0.0;
-  int rc = d->started ? cl_rest(arg, res, iw, w, 0) : cl_first(arg, res, iw, w, 0);
+  int rc = 0;
+  if (d->started) rc = cl_rest(arg, res, iw, w, 0);
+  /* Step 0, or a warm-started solve that failed its check (Q jumped): solve cold,
+   * exactly as the toolkit's loop does (rollout.simulate, csrc/rollout.c). */
+  if (rc == 0 && (!d->started || *ok == 0.0 || *ok != *ok)) {
+    rc = cl_first(arg, res, iw, w, 0);
+    d_cold = 1;
+  }
   if (rc != 0) {
     model_logf(logger, MODEL_ERROR, LOG_ERROR, "the generated control law returned %d at t = %.17g", rc, t);
     return MODEL_ERROR;
@@ -231,5 +244,6 @@ ModelStatus model_do_step(void *data, void *work, double t, double h, const Mode
   if (N_MEM > 0) memcpy(d->mem, mem, sizeof(double) * (size_t)N_MEM);
   d->started = 1;
   d->steps += 1;
+  d->cold_solves += d_cold;
   return MODEL_OK;
 }

@@ -76,7 +76,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     return NULL;
   }
   Instance *inst = instance_new(instanceName, functions->allocateMemory, functions->freeMemory, emit2,
-                                functions->componentEnvironment, (void *)functions->logger,
+                                functions->componentEnvironment, (Callback)functions->logger,
                                 loggingOn != fmi2False, 1);
   if (!inst) early_error(functions, instanceName, "fmi2Instantiate: out of memory");
   return (fmi2Component)inst;

@@ -81,7 +81,7 @@ fmi3Instance fmi3InstantiateCoSimulation(
     return NULL;
   }
   return (fmi3Instance)instance_new(instanceName, calloc, free, emit3, instanceEnvironment,
-                                    (void *)logMessage, loggingOn ? 1 : 0, 0);
+                                    (Callback)logMessage, loggingOn ? 1 : 0, 0);
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(

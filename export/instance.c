@@ -102,7 +102,7 @@ static void *zalloc(Instance *inst, size_t size) {
 }
 
 Instance *instance_new(const char *name, void *(*alloc)(size_t, size_t), void (*release)(void *),
-                       EmitFn emit, void *env, void *callback, int logging_on,
+                       EmitFn emit, void *env, Callback callback, int logging_on,
                        int problems_always) {
   Instance *inst = (Instance *)alloc(1, sizeof(Instance));
   if (!inst) return NULL;

@@ -46,6 +46,10 @@ typedef struct Instance Instance;
 typedef void (*EmitFn)(Instance *inst, ModelStatus status, const char *category,
                        const char *message);
 
+/* The importer's logger as a generic function pointer (ISO C converts between
+ * function pointer types, not between function and object pointers). */
+typedef void (*Callback)(void);
+
 struct Instance {
   Core core;
   char *name;
@@ -53,7 +57,7 @@ struct Instance {
   void (*release)(void *ptr);
   EmitFn emit;
   void *env;                /* the importer's environment pointer */
-  void *callback;           /* the importer's logger (type known to the adapter) */
+  Callback callback;        /* the importer's logger (type known to the adapter) */
   int logging_on;           /* debug logging switched on */
   int problems_always;      /* FMI 2: errors are reported even with logging off */
   unsigned categories;      /* enabled log categories (bit mask) */
@@ -63,7 +67,7 @@ struct Instance {
 };
 
 Instance *instance_new(const char *name, void *(*alloc)(size_t, size_t), void (*release)(void *),
-                       EmitFn emit, void *env, void *callback, int logging_on,
+                       EmitFn emit, void *env, Callback callback, int logging_on,
                        int problems_always);
 void instance_free(Instance *inst);
 

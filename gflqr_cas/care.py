@@ -113,6 +113,10 @@ class CareError(ArithmeticError):
 # --------------------------------------------------------------------------------------
 
 
+def _mul(X: Matrix, Y: Matrix) -> Matrix:
+    return ca.mtimes(X, Y)
+
+
 def _rows(M: Matrix) -> _Rows:
     return [[M[i, j] for j in range(M.shape[1])] for i in range(M.shape[0])]
 
@@ -281,9 +285,9 @@ class _Problem:
 
 def _gain_and_residual(pb: _Problem, P: Matrix) -> tuple[Matrix, Matrix]:
     """``K = R^{-1} B^T P`` and the (symmetric) CARE residual at ``P``."""
-    BtP = ca.mtimes(pb.B.T, P)
-    K = ca.mtimes(pb.Rinv, BtP)
-    PA = ca.mtimes(P, pb.A)
+    BtP = _mul(pb.B.T, P)
+    K = _mul(pb.Rinv, BtP)
+    PA = _mul(P, pb.A)
     res = _symmetric(
         pb.n, lambda i, j: PA[i, j] + PA[j, i] - ca.dot(BtP[:, i], K[:, j]) + pb.Q[i, j]
     )
@@ -296,7 +300,7 @@ def _lyap_general(Ac: Matrix, rhs: Matrix) -> Matrix:
     idx = [(i, j) for i in range(n) for j in range(i, n)]
     u = ca.SX.sym("u", len(idx))
     X = _symmetric(n, lambda i, j: u[idx.index((i, j))])
-    E = ca.mtimes(Ac.T, X)
+    E = _mul(Ac.T, X)
     eqs = ca.vertcat(*[E[i, j] + E[j, i] for i, j in idx])
     M = ca.jacobian(eqs, u)  # the equations are linear in u: this is the Kronecker form
     sol = _qr_solve(M, [rhs[i, j] for i, j in idx])
@@ -393,7 +397,7 @@ def _lyap_second_order(Ac: Matrix, rhs: Matrix) -> Matrix:
 
     def blocks(u: Matrix) -> tuple[Matrix, Matrix]:
         Z = _symmetric(h, lambda i, j: u[sym_idx.index((i, j))])
-        ZF2 = ca.mtimes(Z, F2)
+        ZF2 = _mul(Z, F2)
         Y = 0.5 * (r22 - ZF2 - ZF2.T)
         for k, (i, j) in enumerate(skew_idx):
             w = u[len(sym_idx) + k]
@@ -403,8 +407,8 @@ def _lyap_second_order(Ac: Matrix, rhs: Matrix) -> Matrix:
 
     u = ca.SX.sym("u", h * h)
     Y, Z = blocks(u)
-    YF1 = ca.mtimes(Y, F1)
-    W = ca.mtimes(F1.T, Z) + ca.mtimes(Y, F2) - r12
+    YF1 = _mul(Y, F1)
+    W = _mul(F1.T, Z) + _mul(Y, F2) - r12
     eqs = ca.vertcat(
         *[YF1[i, j] + YF1[j, i] - r11[i, j] for i, j in sym_idx],
         *[W[i, j] - W[j, i] for i, j in skew_idx],
@@ -414,17 +418,22 @@ def _lyap_second_order(Ac: Matrix, rhs: Matrix) -> Matrix:
     e0 = ca.substitute(eqs, u, ca.SX.zeros(h * h))
     sol = ca.vertcat(*_small_solve(M, [-e0[i] for i in range(h * h)]))
     Ys, Zs = blocks(sol)
-    X11 = _sym_part(r12 - ca.mtimes(F1.T, Zs) - ca.mtimes(Ys, F2))
+    X11 = _sym_part(r12 - _mul(F1.T, Zs) - _mul(Ys, F2))
     return ca.vertcat(ca.horzcat(X11, Ys), ca.horzcat(Ys.T, Zs))
 
 
 def _newton_step(pb: _Problem, P: Matrix) -> Matrix:
     """One Newton-Kleinman step in correction form (``P`` must be stabilising)."""
     K, res = _gain_and_residual(pb, P)
-    Ac = pb.A - ca.mtimes(pb.B, K)
+    Ac = pb.A - _mul(pb.B, K)
     lyap = _lyap_second_order if pb.second_order else _lyap_general
     D = lyap(Ac, -res)
     return _symmetric(pb.n, lambda i, j: P[i, j] + D[i, j])
+
+
+def _combine(a: Scalar, X: Matrix, b: Scalar, Y: Matrix) -> Matrix:
+    """``a X + b Y`` for symmetric ``X`` and ``Y``."""
+    return _symmetric(X.shape[0], lambda i, j: a * X[i, j] + b * Y[i, j])
 
 
 def _sign_solve(pb: _Problem, iterations: int) -> Matrix:
@@ -432,32 +441,32 @@ def _sign_solve(pb: _Problem, iterations: int) -> Matrix:
     n = pb.n
     N = pb.Q
     C = -pb.A
-    D = _sym_product(ca.mtimes(pb.B, pb.Rinv), pb.B)  # G = B R^-1 B^T
+    D = _sym_product(_mul(pb.B, pb.Rinv), pb.B)  # G = B R^-1 B^T
     for _ in range(iterations):
         LN, dN = _chol(N)
         Li = _tril_inv(LN, dN)  # N^-1 = Li^T Li
         Ni = _sym_product(Li.T, Li.T)
-        T = ca.mtimes(Li, C.T)
+        T = _mul(Li, C.T)
         SDi, LSD = _spd_inv(D + _sym_product(T.T, T.T))  # (D + C N^-1 C^T)^-1
-        U = ca.mtimes(Li.T, T)  # N^-1 C^T
-        V = ca.mtimes(U, SDi)  # N^-1 C^T SD^-1 = (S^-1)_12
+        U = _mul(Li.T, T)  # N^-1 C^T
+        V = _mul(U, SDi)  # N^-1 C^T SD^-1 = (S^-1)_12
         # -(S^-1)_11 = N^-1 - N^-1 C^T SD^-1 C N^-1.  The subtraction can cancel, but the
         # sign iteration damps such errors (the alternative through D^-1 is not defined in
         # the first step, where D = G is singular, and measured no more accurate).
-        SNi = _symmetric(n, lambda i, j: Ni[i, j] - ca.dot(V[i, :], U[j, :]))
+        SNi = _symmetric(n, lambda i, j, Ni=Ni, V=V, U=U: Ni[i, j] - ca.dot(V[i, :], U[j, :]))
         # Determinant scaling c = |det S|^(1/2n) = (prod_i LN_ii LSD_ii)^(1/n).
         p = LN[0][0] * LSD[0][0]
         for i in range(1, n):
             p = p * (LN[i][i] * LSD[i][i])
         c = ca.sqrt(ca.sqrt(p)) if n == 4 else p ** (1.0 / n)
         a, g = 0.5 / c, 0.5 * c
-        N = _symmetric(n, lambda i, j: a * N[i, j] + g * SDi[i, j])
-        D = _symmetric(n, lambda i, j: a * D[i, j] + g * SNi[i, j])
+        N = _combine(a, N, g, SDi)
+        D = _combine(a, D, g, SNi)
         C = a * C + g * V
     # At convergence S = J sign(H) and the stable invariant subspace [I; P] gives
     # S22 P = I - S21.
     Di, _ = _spd_inv(D)
-    return _sym_part(ca.mtimes(Di, ca.SX.eye(n) - C))
+    return _sym_part(_mul(Di, ca.SX.eye(n) - C))
 
 
 def _outputs(pb: _Problem, P: Matrix) -> tuple[Matrix, Matrix, Scalar]:
@@ -553,9 +562,8 @@ def _solve(
         if structure == "auto":
             second = kind == "num" and is_second_order(ca.DM(A), ca.DM(B))
             structure = "second_order" if second else "general"
-        n, m = (A.shape if hasattr(A, "shape") else np.shape(A))[0], (
-            B.shape if hasattr(B, "shape") else np.shape(B)
-        )[1]
+        n = A.shape[0] if hasattr(A, "shape") else np.shape(A)[0]
+        m = B.shape[1] if hasattr(B, "shape") else np.shape(B)[1]
         f = care_function(
             n, m, warm=warm, iterations=iterations, refine=refine, structure=structure
         )
@@ -563,7 +571,7 @@ def _solve(
         return out[0], out[1], out[2]
     A, B, Q, R = (ca.SX(x) for x in (A, B, Q, R))
     pb = _Problem(A, B, Q, R, _resolve_structure(structure, A, B))
-    if warm:
+    if P_prev is not None:
         P = _sym_part(ca.SX(P_prev))
         steps = iterations
     else:
@@ -720,7 +728,7 @@ def _diagnose(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> str
         if np.linalg.eigvalsh(S).min() <= 0.0:
             return f"{name} is not symmetric positive definite"
     n = A.shape[0]
-    scale = max(np.linalg.norm(A, 2), np.linalg.norm(B, 2), 1.0)
+    scale = max(float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)), 1.0)
     for lam in np.linalg.eigvals(A):
         if lam.real >= -1e-12 * scale:
             sv = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)

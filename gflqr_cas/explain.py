@@ -271,8 +271,8 @@ def check_trace(
         State at which each of the ``N`` controls was computed.
     xstar : array_like, shape (2n,)
         Target state.
-    aux : array_like, shape (N, 3n + ... )
-        The GF-LQR step's ``aux`` rows ``[bid_1..n, q_1..2n, u_1..n]``.
+    aux : array_like, shape (N, 2n + n_q)
+        The GF-LQR step's ``aux`` rows ``[bid_1..n, q_1..n_q, u_1..n]``.
     tau : array_like, shape (N, n)
         Applied torque.
     tau_max : array_like, shape (n,)
@@ -418,8 +418,9 @@ def compute_trace(
     steps = result.steps
     states = np.asarray(result.states[:steps], dtype=np.float64)
     tau = np.asarray(result.torques[:steps], dtype=np.float64).reshape(steps, n)
-    aux = np.asarray(result.extras.get("aux", np.zeros((0, 4 * n))), dtype=np.float64)
-    aux = aux.reshape(steps, -1) if steps else np.zeros((0, 4 * n))
+    n_aux = 2 * n + ctrl.shape.n_q  # [bids, q, u]
+    aux = np.asarray(result.extras.get("aux", np.zeros((0, n_aux))), dtype=np.float64)
+    aux = aux.reshape(steps, -1) if steps else np.zeros((0, n_aux))
     check_trace(
         ctrl.shape,
         ctrl.params,

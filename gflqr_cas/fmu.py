@@ -655,7 +655,7 @@ def _resolve(
             f"ctrl[{i + 1}]" for i in range(steps.n_ctrl)]
         values = np.asarray(ctrl, dtype=float).ravel()
     else:
-        from .artifacts import _to_json, check_compatible
+        from .artifacts import check_compatible, save_controller
 
         check_compatible(controller, system, "the controller")
         steps = gflqr_steps(system, controller.shape)
@@ -663,7 +663,9 @@ def _resolve(
         names = list(ctrl_names) if ctrl_names is not None else [
             f"tree.{n}" for n in controller.shape.param_names()]
         # The controller file travels with the FMU, so validate-fmu can rebuild the law.
-        resources["controller.json"] = json.dumps(_to_json(controller), indent=1) + "\n"
+        with tempfile.TemporaryDirectory() as tmp:
+            resources["controller.json"] = save_controller(
+                controller, Path(tmp) / "controller.json").read_text()
     if values.shape != (steps.n_ctrl,):
         raise FmuError(f"law '{steps.name}' takes {steps.n_ctrl} parameters, got {values.size}")
     if len(names) != steps.n_ctrl or len(set(names)) != len(names):
@@ -781,8 +783,8 @@ def export_plant_fmu(
         tables={"P_START": list(system.dyn.nominal_params), "X0_START": [0.0] * (2 * n)},
         generated={"plant": plant_functions(system)},
         model_c="plant_model.c",
-        description=f"gflqr-cas arm ({system.arm.source if not os.path.isabs(system.arm.source) else os.path.basename(system.arm.source)}): "
-        f"joint torques in, joint state out, RK4 steps of {system.cfg.sim.dt} s",
+        description=f"gflqr-cas arm ({os.path.basename(system.arm.source)}): joint torques in, "
+        f"joint state out, RK4 steps of {system.cfg.sim.dt} s",
         resources={"reference.csv": csv},
     )
     return _build(spec, system, out, compiler)
@@ -1036,7 +1038,7 @@ def cosimulate(
     x = np.ctypeslib.as_array(xbuf)
     tau = np.ctypeslib.as_array(taubuf)
     xs = np.asarray(xstar, dtype=float)
-    pp = np.ones(2 * n) if plant_params is None else np.asarray(plant_params, float)
+    pp = np.ascontiguousarray(np.ones(2 * n) if plant_params is None else plant_params, float)
     controller.instantiate()
     start = {f"theta{i + 1}_ref": float(xs[i]) for i in range(n)}
     if tau_max is not None:
@@ -1055,7 +1057,13 @@ def cosimulate(
         rk4 = None
     else:
         x[:] = x0
-        rk4 = plant.rk4
+        # CasADi's buffer interface evaluates system.rk4 without per-call conversions
+        # (about 1.5 us instead of 100 us); arguments are read from these arrays in place.
+        rk4_buf, rk4 = plant.rk4.buffer()
+        x_next = np.zeros(2 * n)
+        for i, a in enumerate((x, tau, pp)):
+            rk4_buf.set_arg(i, memoryview(a))
+        rk4_buf.set_res(0, memoryview(x_next))
     states = [x.copy()]
     torques: list[np.ndarray] = []
     status = Status.TIMEOUT
@@ -1090,7 +1098,8 @@ def cosimulate(
                 _ok(plant, plant.get_buffer(p_x, xbuf), "get the plant state")
             else:
                 assert rk4 is not None
-                x[:] = np.asarray(rk4(x, tau, pp)).ravel()
+                rk4()
+                x[:] = x_next
                 torques.append(tau.copy())
             states.append(x.copy())
             t += dt
@@ -1279,13 +1288,14 @@ def check_fmu(
         Largest accepted state deviation (rad, rad/s).
     """
     import fmpy
+    from fmpy.validation import validate_fmu as fmpy_validate
 
     p = Path(path)
     if not p.is_file():
         raise FmuError(f"FMU '{p}' does not exist")
     report = FmuReport(p, "?", "?")
     with _timer(report, "fmpy.validate_fmu"):
-        report.problems += [f"fmpy: {m}" for m in fmpy.validate_fmu(str(p))]
+        report.problems += [f"fmpy: {m}" for m in fmpy_validate(str(p))]
     md = fmpy.read_model_description(str(p), validate=False)
     report.fmi_version = md.fmiVersion
     names = {v.name for v in md.modelVariables}
@@ -1308,10 +1318,9 @@ def check_fmu(
 
             controller = load_controller(shipped)
         if system is None:
-            system = build_system(getattr(controller, "config", None)) if not isinstance(
-                controller, StepFunctions) else None
-        if system is None:
-            raise FmuError("checking an FMU exported from step Functions needs their system")
+            if isinstance(controller, StepFunctions):
+                raise FmuError("checking an FMU exported from step Functions needs their system")
+            system = build_system(controller.config if controller is not None else None)
         _check_reference(unzip, resources / "reference.csv", report, system, tol)
         if report.kind == "controller" and controller is not None:
             _check_closed_loop(unzip, report, system, controller, ctrl, cases, plant_fmu, tol)

@@ -254,8 +254,9 @@ def plot_surfaces(shape: TreeShape, params: TreeParams, path: str | Path) -> Pat
         if hi - lo > 1e-12 and np.ptp(z) > 1e-12:
             # Unlabelled iso-lines (the colour bar gives values): labels on the many
             # small closed contours of a 49-rule surface were unreadable.
-            levels = np.linspace(lo, hi, 6)[1:-1]
-            ax.contour(x, y, z, levels=levels, colors="w", linewidths=0.5, alpha=0.7)
+            # Lifted off any plateau level, as for the bids above.
+            levels = np.linspace(lo, hi, 6)[1:-1] + 1e-9 * (hi - lo)
+            ax.contour(x, y, np.round(z, 12), levels=levels, colors="w", linewidths=0.5, alpha=0.7)
         _mf_axes(ax, shape.q_mfs)
         ax.set_xlabel("bid1 [-]")
         ax.set_ylabel("bid2 [-]")

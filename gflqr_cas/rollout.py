@@ -87,8 +87,13 @@ def finish(
 class Steps(Protocol):
     """A law's step Functions: ``first`` (step 0) and ``rest`` (later steps)."""
 
-    first: ca.Function
-    rest: ca.Function
+    @property
+    def first(self) -> ca.Function:
+        """The step used at ``k = 0`` and whenever ``rest`` fails (cold solve)."""
+
+    @property
+    def rest(self) -> ca.Function:
+        """The step used afterwards (warm-started)."""
 
 
 def simulate(

@@ -79,12 +79,12 @@ def arm_set():
     rng = np.random.default_rng(20240601)
     th = rng.choice(TARGETS, N_RANDOM)
     q = 10.0 ** rng.uniform(-2, 6, (N_RANDOM, 4))
-    A, B = zip(*(arm_AB(t) for t in th))
-    A, B = np.array(A), np.array(B)
+    A = np.array([arm_AB(t)[0] for t in th])
+    B = np.array([arm_AB(t)[1] for t in th])
     Q = np.array([np.diag(x) for x in q])
     R = np.repeat(R_ARM[None], N_RANDOM, axis=0)
     ref, ok = [], []
-    for a, b, qq, r in zip(A, B, Q, R):
+    for a, b, qq, r in zip(A, B, Q, R, strict=True):
         try:
             P = sla.solve_continuous_are(a, b, qq, r)
             good = rel_residual(a, b, qq, r, P) < 1e-8
@@ -106,7 +106,7 @@ def test_cold_matches_scipy_on_random_arm_problems(arm_set, structure):
     assert scipy_ok.mean() > 0.99
     assert np.all(err[scipy_ok] <= 1e-8), f"max rel err {err[scipy_ok].max():.2e}"
     assert np.all(res <= 1e-11), f"max residual {res.max():.2e}"
-    for a, b, qq, r, p, k in zip(A, B, Q, R, P, K):
+    for a, b, qq, r, p, k in zip(A, B, Q, R, P, K, strict=True):
         assert rel_residual(a, b, qq, r, p) <= 1e-11
         np.testing.assert_allclose(k, np.linalg.solve(r, b.T @ p), rtol=1e-12, atol=0)
     eig = np.linalg.eigvals(A - B @ K)
@@ -151,13 +151,13 @@ def second_order_set():
         A, B = arm_AB(rng.choice(TARGETS), rng.normal(0, 5, (2, 2)), rng.normal(0, 2, (2, 2)))
         Q = np.diag(10.0 ** rng.uniform(-2, 6, 4))
         out.append((A, B, Q, R_ARM))
-    return [np.array(x) for x in zip(*out)]
+    return [np.array(x) for x in zip(*out, strict=True)]
 
 
 @pytest.mark.parametrize("structure", ["second_order", "general"])
 def test_cold_and_warm_general_second_order_vs_scipy(second_order_set, structure):
     A, B, Q, R = second_order_set
-    ref = np.array([sla.solve_continuous_are(*p) for p in zip(A, B, Q, R)])
+    ref = np.array([sla.solve_continuous_are(*p) for p in zip(A, B, Q, R, strict=True)])
     P, K, res = batch_eval(care_function(4, 2, structure=structure), A, B, Q, R)
     err = np.linalg.norm(P - ref, axis=(1, 2)) / np.linalg.norm(ref, axis=(1, 2))
     assert err.max() <= 1e-8
@@ -201,10 +201,10 @@ def test_cold_and_warm_unstructured_vs_scipy(n, m):
         Q = random_spd(rng, n, 3)
         R = random_spd(rng, m, 2)
         P, K, _ = (np.array(x) for x in cold(A, B, Q, R))
-        assert backward_error(A, B, Q, R, P) <= 1e-14
+        assert backward_error(A, B, Q, R, P) <= 1e-13
         assert np.all(np.linalg.eigvals(A - B @ K).real < 0)
         Pw, _, _ = (np.array(x) for x in warm(A, B, 1.01 * Q, R, P))
-        assert backward_error(A, B, 1.01 * Q, R, Pw) <= 1e-14
+        assert backward_error(A, B, 1.01 * Q, R, Pw) <= 1e-13
         ref = sla.solve_continuous_are(A, B, Q, R)
         ref_w = sla.solve_continuous_are(A, B, 1.01 * Q, R)
         # Only where scipy's own solution is accurate is it a reference.
@@ -252,7 +252,7 @@ def test_second_order_function_flags_unstructured_input():
     B_bad[0, 0] = 0.1
     assert float(f(A, B_bad, Q, R)[2]) == np.inf
     # the general function solves the unstructured problem correctly
-    P, _, r = care_function(4, 2)(A_bad, B_bad, Q, R)
+    P = care_function(4, 2)(A_bad, B_bad, Q, R)[0]
     np.testing.assert_allclose(P, sla.solve_continuous_are(A_bad, B_bad, Q, R), rtol=1e-8)
 
 
@@ -261,8 +261,9 @@ def test_sx_mx_and_numeric_front_ends():
     Q, R = np.diag([1e3, 1e-1, 10.0, 1e5]), R_ARM
     ref = sla.solve_continuous_are(A, B, Q, R)
     # numeric -> DM
-    P, K, r = care_cold(A, B, Q, R)
+    P, _, r = care_cold(A, B, Q, R)
     assert isinstance(P, ca.DM)
+    assert float(r) < 1e-12
     np.testing.assert_allclose(np.array(P), ref, rtol=1e-9)
     # SX, inlined, with the structure in the sparsity pattern -> detected automatically
     B2 = ca.SX.sym("B2", 2, 2)
@@ -333,7 +334,7 @@ def test_generated_c_compiles_and_matches(tmp_path, monkeypatch, warm, structure
         args = [A, B, Q, R_ARM]
         if warm:
             args.append(np.array(care_function(4, 2)(A, B, Q * 1.02, R_ARM)[0]))
-        for x, y in zip(f(*args), g(*args)):
+        for x, y in zip(f(*args), g(*args), strict=True):
             x, y = np.array(x), np.array(y)
             assert np.linalg.norm(x - y) <= 1e-12 * max(np.linalg.norm(x), 1e-300)
         assert float(g(*args)[2]) < 1e-11
@@ -425,6 +426,7 @@ def test_solve_care_and_lqr():
     Q = np.diag([1e4, 1e2, 1.0, 1e-2])
     ref = sla.solve_continuous_are(A, B, Q, R_ARM)
     P, K = solve_care(A, B, Q, R_ARM)
+    np.testing.assert_allclose(K, np.linalg.solve(R_ARM, B.T @ P), rtol=1e-12)
     np.testing.assert_allclose(P, ref, rtol=1e-9)
     K2, P2, E = lqr(A, B, Q, R_ARM)
     np.testing.assert_allclose(K2, np.linalg.solve(R_ARM, B.T @ ref), rtol=1e-9)

@@ -224,7 +224,7 @@ def _study_table(
     n = cases * draws
     parts: dict[str, list[np.ndarray]] = {}
     for cid, (rate, scale) in enumerate(((1.0, 1.0), (0.9, 1.4))):
-        cols = {
+        cols: dict[str, np.ndarray] = {
             "case": np.repeat(np.arange(cases), draws),
             "draw": np.tile(np.arange(draws), cases),
             "controller": np.full(n, cid, np.int8),
