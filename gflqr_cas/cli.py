@@ -247,6 +247,152 @@ def train(
     )
 
 
+@cli.command()
+@click.argument("controller", type=click.Path())
+@click.option("--trace", is_flag=True, help="Also simulate one case and write a per-step CSV.")
+@click.option("--start", default="180,0", show_default=True, help="Trace start angles (deg).")
+@click.option("--target", default="90,45", show_default=True, help="Trace target angles (deg).")
+@click.option(
+    "-o", "--out", "out_path", default="trace.csv", show_default=True, help="Trace CSV path."
+)
+def explain(controller: str, trace: bool, start: str, target: str, out_path: str) -> None:
+    """Print a controller's rule bases as auditable tables; optionally trace one run."""
+    from . import explain as ex
+    from .workflows import controller_and_system
+
+    ctrl, system = controller_and_system(controller)
+    click.echo(ex.explain_text(ctrl))
+    if trace:
+        tr = ex.compute_trace(
+            system, ctrl, _floats(start, 2, "--start"), _floats(target, 2, "--target")
+        )
+        ex.write_trace(tr, ctrl.shape, out_path)
+        _print_values(tr.result.summary(), False)
+        click.echo(f"trace = {out_path}")
+
+
+@cli.command()
+@click.argument("controller", type=click.Path())
+@click.option(
+    "-o", "--out", "out_dir", default="figures", show_default=True, help="Output directory."
+)
+@click.option("--run", "run_dir", type=click.Path(), help="Training run directory (history).")
+@click.option("--robustness", "rob_dir", type=click.Path(), help="Robustness study directory.")
+def plot(controller: str, out_dir: str, run_dir: str | None, rob_dir: str | None) -> None:
+    """Figures of SPEC §8: surfaces, single-case comparison, history, robustness."""
+    from pathlib import Path
+
+    from .workflows import figures_job
+
+    made = figures_job(
+        controller,
+        Path(out_dir),
+        Path(run_dir) if run_dir else None,
+        Path(rob_dir) if rob_dir else None,
+    )
+    for name, path in made.items():
+        click.echo(f"{name} = {path}")
+
+
+@cli.command()
+@click.argument("controller", type=click.Path())
+@click.option("--preset", type=click.Choice(["paper"]), help="paper: 11,376 draws per case.")
+@click.option("--draws-per-case", type=int, help="Plant draws per case (default 200).")
+@click.option(
+    "--spread", default=0.10, show_default=True, help="Relative spread of masses and lengths."
+)
+@click.option("--seed", default=0, show_default=True, help="Seed of the draws.")
+@click.option("--out", "out_dir", help="Study directory (default runs/robustness-<time>).")
+@click.option("--resume", "resume_dir", help="Continue the study in this directory.")
+@click.option("--dask", "dask_address", help="Evaluate on a Dask cluster at this address.")
+def robustness(
+    controller: str,
+    preset: str | None,
+    draws_per_case: int | None,
+    spread: float,
+    seed: int,
+    out_dir: str | None,
+    resume_dir: str | None,
+    dask_address: str | None,
+) -> None:
+    """Monte Carlo robustness study: GF-LQR against optimal static LQR on the same plants."""
+    import json
+    import time
+    from pathlib import Path
+
+    from .robustness import PAPER_DRAWS_PER_CASE, StudySettings, format_statistics
+    from .workflows import robustness_job
+
+    if resume_dir:
+        study = Path(resume_dir)
+        meta = study / "study.json"
+        if not meta.is_file():
+            raise click.BadParameter(
+                f"'{study}' is not a robustness study directory (no study.json)"
+            )
+        settings = StudySettings(**json.loads(meta.read_text())["settings"])
+    else:
+        n = draws_per_case or (PAPER_DRAWS_PER_CASE if preset == "paper" else 200)
+        if n < 1:
+            raise click.BadParameter("--draws-per-case must be positive")
+        if not 0 <= spread < 1:
+            raise click.BadParameter("--spread must be in [0, 1)")
+        settings = StudySettings(draws_per_case=n, spread=spread, seed=seed)
+        study = (
+            Path(out_dir)
+            if out_dir
+            else Path("runs") / f"robustness-{time.strftime('%Y%m%d-%H%M%S')}"
+        )
+    click.echo(f"study directory = {study}")
+    map_fn, client = (None, None)
+    if dask_address:
+        from .distributed import dask_map
+
+        map_fn, client = dask_map(dask_address)
+    from tqdm import tqdm
+
+    bar = tqdm(total=0, desc="robustness chunks", unit="chunk", file=sys.stderr, dynamic_ncols=True)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        stats = robustness_job(controller, study, settings, map=map_fn, progress=progress)
+    finally:
+        bar.close()
+        if client is not None:
+            client.close()
+    click.echo(format_statistics(stats))
+    click.echo(f"wall time = {stats['wall_seconds']} s for {stats['runs']} runs")
+
+
+@cli.command()
+@click.argument("run_dir", type=click.Path())
+@click.option("--robustness", "rob_dir", type=click.Path(), help="Robustness study directory.")
+@click.option(
+    "--controller", "ctrl_path", type=click.Path(), help="Controller (default: the run's best)."
+)
+@click.option(
+    "-o", "--out", "out_dir", type=click.Path(), help="Output directory (default RUN_DIR/report)."
+)
+def report(run_dir: str, rob_dir: str | None, ctrl_path: str | None, out_dir: str | None) -> None:
+    """One Markdown and one self-contained HTML report of a run."""
+    from pathlib import Path
+
+    from .workflows import report_job
+
+    md, page = report_job(
+        Path(run_dir),
+        Path(out_dir) if out_dir else None,
+        Path(rob_dir) if rob_dir else None,
+        Path(ctrl_path) if ctrl_path else None,
+    )
+    click.echo(f"markdown = {md}")
+    click.echo(f"html = {page}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``gflqr-cas`` console script."""
     from .errors import GflqrError

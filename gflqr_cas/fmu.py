@@ -184,9 +184,7 @@ def controller_layout(
     saturate: bool,
 ) -> Layout:
     """Variables of the controller FMU (value references are positions, time is 0)."""
-    vs: list[Variable] = [
-        Variable("time", 0, "independent", "continuous", "s", "Simulation time")
-    ]
+    vs: list[Variable] = [Variable("time", 0, "independent", "continuous", "s", "Simulation time")]
     d: dict[str, int] = {"VR_TIME": 0}
 
     def add(**kw: Any) -> None:
@@ -195,34 +193,74 @@ def controller_layout(
     d["VR_X"] = len(vs)
     for i, name in enumerate(_state_names(n)):
         what = "angle" if i < n else "velocity"
-        add(name=name, causality="input", variability="continuous", unit=_state_unit(i, n),
-            description=f"Measured {what} of joint {i % n + 1}, sampled at doStep", start=0.0)
+        add(
+            name=name,
+            causality="input",
+            variability="continuous",
+            unit=_state_unit(i, n),
+            description=f"Measured {what} of joint {i % n + 1}, sampled at doStep",
+            start=0.0,
+        )
     d["VR_REF"] = len(vs)
     for i in range(n):
-        add(name=f"theta{i + 1}_ref", causality="input", variability="continuous", unit="rad",
-            description=f"Target angle of joint {i + 1} (the target is at rest)", start=0.0)
+        add(
+            name=f"theta{i + 1}_ref",
+            causality="input",
+            variability="continuous",
+            unit="rad",
+            description=f"Target angle of joint {i + 1} (the target is at rest)",
+            start=0.0,
+        )
     d["VR_TAU"] = len(vs)
     for i in range(n):
-        add(name=f"tau{i + 1}", causality="output", variability="discrete", unit="N.m",
+        add(
+            name=f"tau{i + 1}",
+            causality="output",
+            variability="discrete",
+            unit="N.m",
             description=f"Torque of joint {i + 1}: computed at doStep from the inputs at the start "
             f"of the step, saturated to +-tau{i + 1}_max, held until the next doStep",
-            start=0.0, initial="exact", depends=())
+            start=0.0,
+            initial="exact",
+            depends=(),
+        )
     d["VR_AUX"] = len(vs)
     for name in aux_names:
         unit, what = _aux_meaning(name)
-        add(name=name, causality="output", variability="discrete", unit=unit,
-            description=f"{what}, from the last doStep", start=0.0, initial="exact", depends=())
+        add(
+            name=name,
+            causality="output",
+            variability="discrete",
+            unit=unit,
+            description=f"{what}, from the last doStep",
+            start=0.0,
+            initial="exact",
+            depends=(),
+        )
     d["VR_TAU_MAX"] = len(vs)
     if saturate:
         for i in range(n):
-            add(name=f"tau{i + 1}_max", causality="parameter", variability="tunable", unit="N.m",
+            add(
+                name=f"tau{i + 1}_max",
+                causality="parameter",
+                variability="tunable",
+                unit="N.m",
                 description=f"Saturation limit of joint {i + 1}: tau{i + 1} is clipped to "
-                f"+-tau{i + 1}_max (the value trained with by default)", start=float(tau_max[i]),
-                initial="exact")
+                f"+-tau{i + 1}_max (the value trained with by default)",
+                start=float(tau_max[i]),
+                initial="exact",
+            )
     d["VR_CTRL"] = len(vs)
     for name, value in zip(ctrl_names, ctrl_values, strict=True):
-        add(name=name, causality="parameter", variability="fixed", unit="1",
-            description="Trained controller parameter", start=float(value), initial="exact")
+        add(
+            name=name,
+            causality="parameter",
+            variability="fixed",
+            unit="1",
+            description="Trained controller parameter",
+            start=float(value),
+            initial="exact",
+        )
     d["VR_END"] = len(vs)
     return Layout(tuple(vs), d)
 
@@ -239,9 +277,7 @@ def _aux_meaning(name: str) -> tuple[str, str]:
 
 def plant_layout(n: int) -> Layout:
     """Variables of the plant FMU (value references are positions, time is 0)."""
-    vs: list[Variable] = [
-        Variable("time", 0, "independent", "continuous", "s", "Simulation time")
-    ]
+    vs: list[Variable] = [Variable("time", 0, "independent", "continuous", "s", "Simulation time")]
     d: dict[str, int] = {"VR_TIME": 0}
     names = _state_names(n)
     x0_vr = 1 + n + 2 * n + 2 * n  # after torques, outputs and scale factors
@@ -251,25 +287,51 @@ def plant_layout(n: int) -> Layout:
 
     d["VR_TAU"] = len(vs)
     for i in range(n):
-        add(name=f"tau{i + 1}", causality="input", variability="continuous", unit="N.m",
-            description=f"Torque of joint {i + 1}, held over the communication step", start=0.0)
+        add(
+            name=f"tau{i + 1}",
+            causality="input",
+            variability="continuous",
+            unit="N.m",
+            description=f"Torque of joint {i + 1}, held over the communication step",
+            start=0.0,
+        )
     d["VR_X"] = len(vs)
     for i, name in enumerate(names):
         what = "Angle" if i < n else "Velocity"
-        add(name=name, causality="output", variability="continuous", unit=_state_unit(i, n),
-            description=f"{what} of joint {i % n + 1}", initial="calculated", depends=(),
-            initial_depends=(x0_vr + i,))
+        add(
+            name=name,
+            causality="output",
+            variability="continuous",
+            unit=_state_unit(i, n),
+            description=f"{what} of joint {i % n + 1}",
+            initial="calculated",
+            depends=(),
+            initial_depends=(x0_vr + i,),
+        )
     d["VR_P"] = len(vs)
     for kind, what in (("mass", "mass"), ("length", "length (and centre of mass, inertia)")):
         for i in range(n):
-            add(name=f"{kind}_scale{i + 1}", causality="parameter", variability="fixed", unit="1",
+            add(
+                name=f"{kind}_scale{i + 1}",
+                causality="parameter",
+                variability="fixed",
+                unit="1",
                 description=f"Scale factor of link {i + 1}'s {what}; 1 is the nominal arm",
-                start=1.0, initial="exact")
+                start=1.0,
+                initial="exact",
+            )
     d["VR_X0"] = len(vs)
     assert d["VR_X0"] == x0_vr
     for i, name in enumerate(names):
-        add(name=f"{name}_0", causality="parameter", variability="fixed", unit=_state_unit(i, n),
-            description=f"Initial value of {name}", start=0.0, initial="exact")
+        add(
+            name=f"{name}_0",
+            causality="parameter",
+            variability="fixed",
+            unit=_state_unit(i, n),
+            description=f"Initial value of {name}",
+            start=0.0,
+            initial="exact",
+        )
     d["VR_END"] = len(vs)
     return Layout(tuple(vs), d)
 
@@ -285,9 +347,13 @@ def _num(v: float) -> str:
 def _render_variables(layout: Layout, version: int) -> str:
     lines: list[str] = []
     for v in layout.variables:
-        attrs = [f"name={quoteattr(v.name)}", f'valueReference="{v.vr}"',
-                 f"description={quoteattr(v.description)}", f'causality="{v.causality}"',
-                 f'variability="{v.variability}"']
+        attrs = [
+            f"name={quoteattr(v.name)}",
+            f'valueReference="{v.vr}"',
+            f"description={quoteattr(v.description)}",
+            f'causality="{v.causality}"',
+            f'variability="{v.variability}"',
+        ]
         if v.initial is not None:
             attrs.append(f'initial="{v.initial}"')
         typed = [f'unit="{v.unit}"']
@@ -321,7 +387,9 @@ def _render_structure(layout: Layout, version: int) -> str:
         lines.append("    </Outputs>")
         if initial:
             lines.append("    <InitialUnknowns>")
-            lines += [f'      <Unknown index="{v.vr + 1}"{deps(v.initial_depends)}/>' for v in initial]
+            lines += [
+                f'      <Unknown index="{v.vr + 1}"{deps(v.initial_depends)}/>' for v in initial
+            ]
             lines.append("    </InitialUnknowns>")
     else:
         lines += [f'    <Output valueReference="{v.vr}"{deps(v.depends)}/>' for v in outputs]
@@ -353,7 +421,8 @@ def render_model_description(
         for u, base in _UNITS.items()
     )
     cats = "\n".join(
-        f"    <Category name={quoteattr(n)} description={quoteattr(d)}/>" for n, d in _LOG_CATEGORIES
+        f"    <Category name={quoteattr(n)} description={quoteattr(d)}/>"
+        for n, d in _LOG_CATEGORIES
     )
     files = "\n".join(f'      <File name="{s}"/>' for s in sources if s.endswith(".c"))
     return _template(f"modelDescription{version}.xml.in").substitute(
@@ -374,7 +443,9 @@ def render_model_description(
     )
 
 
-def render_build_description(model_identifier: str, description: str, sources: Sequence[str]) -> str:
+def render_build_description(
+    model_identifier: str, description: str, sources: Sequence[str]
+) -> str:
     """FMI 3 ``sources/buildDescription.xml``."""
     files = "\n".join(f'      <SourceFile name="{s}"/>' for s in sources if s.endswith(".c"))
     flags = " ".join(f for f in (*CFLAGS, *FMU_CFLAGS) if f not in ("-shared", "-fPIC"))
@@ -416,8 +487,9 @@ def render_tables_h(layout: Layout, arrays: dict[str, Sequence[float]]) -> str:
         "/* Generated by gflqr-cas for one export: variable names and start values. */",
         "#ifndef GFLQR_MODEL_TABLES_H",
         "#define GFLQR_MODEL_TABLES_H",
-        _c_array("VAR_NAMES", "char *const", [v.name for v in layout.variables], "VR_END",
-                 fmt=_c_string),
+        _c_array(
+            "VAR_NAMES", "char *const", [v.name for v in layout.variables], "VR_END", fmt=_c_string
+        ),
     ]
     for name, values in arrays.items():
         parts.append(_c_array(name, "double", list(values), str(max(len(values), 1))))
@@ -465,8 +537,13 @@ def fmu_law(steps: StepFunctions, system: System) -> tuple[ca.Function, ca.Funct
         u = ca.vertcat(*[aux[i] for i in iu])
         tau = ca.fmin(ca.fmax(u, -tmax), tmax) if saturate else u
         out.append(
-            ca.Function(name, [x, xs, c, mem, tmax], [tau, mem_next, ok, aux],
-                        ["x", "xstar", "ctrl", "mem", "tau_max"], ["tau", "mem_next", "ok", "aux"])
+            ca.Function(
+                name,
+                [x, xs, c, mem, tmax],
+                [tau, mem_next, ok, aux],
+                ["x", "xstar", "ctrl", "mem", "tau_max"],
+                ["tau", "mem_next", "ok", "aux"],
+            )
         )
     return out[0], out[1]
 
@@ -475,14 +552,20 @@ def plant_functions(system: System) -> tuple[ca.Function, ca.Function]:
     """``plant_rk4(x, tau, p)`` (the toolkit's :attr:`System.rk4`) and ``plant_rk4h(x, tau, p, h)``."""
     n = system.n
     rk4 = system.rk4
-    fixed = ca.Function("plant_rk4", rk4.sx_in(), rk4.call(rk4.sx_in()), rk4.name_in(),
-                        rk4.name_out())
+    fixed = ca.Function(
+        "plant_rk4", rk4.sx_in(), rk4.call(rk4.sx_in()), rk4.name_in(), rk4.name_out()
+    )
     x = ca.SX.sym("x", 2 * n)
     tau = ca.SX.sym("tau", n)
     p = ca.SX.sym("p", 2 * n)
     h = ca.SX.sym("h")
-    free = ca.Function("plant_rk4h", [x, tau, p, h], [rk4_expr(system.dyn.f, x, tau, p, h)],
-                       ["x", "tau", "p", "h"], ["x_next"])
+    free = ca.Function(
+        "plant_rk4h",
+        [x, tau, p, h],
+        [rk4_expr(system.dyn.f, x, tau, p, h)],
+        ["x", "tau", "p", "h"],
+        ["x_next"],
+    )
     return fixed, free
 
 
@@ -503,16 +586,24 @@ def _identifier(path: Path, suffix: str = "") -> str:
     return stem + suffix
 
 
-def _compile(build: Path, sources: Sequence[str], library: Path, version: int,
-             compiler: str | None) -> None:
+def _compile(
+    build: Path, sources: Sequence[str], library: Path, version: int, compiler: str | None
+) -> None:
     cc = compiler or find_compiler()
     headers = fmi_headers_dir(version)
     cmd = [
-        cc, *CFLAGS, *FMU_CFLAGS,
+        cc,
+        *CFLAGS,
+        *FMU_CFLAGS,
         # Relative paths in, no build paths out (__FILE__, any debug info).
-        f"-ffile-prefix-map={build}=.", f"-ffile-prefix-map={headers}=fmi",
-        "-I", "sources", "-I", str(headers),
-        "-o", str(library.relative_to(build)),
+        f"-ffile-prefix-map={build}=.",
+        f"-ffile-prefix-map={headers}=fmi",
+        "-I",
+        "sources",
+        "-I",
+        str(headers),
+        "-o",
+        str(library.relative_to(build)),
         *[f"sources/{s}" for s in sources if s.endswith(".c")],
         "-lm",
     ]
@@ -553,9 +644,17 @@ def _build(spec: _Spec, system: System, path: Path, compiler: str | None) -> Pat
     src = export_dir()
     token = "{" + str(uuid.uuid4()) + "}"
     wrapper = f"fmi{spec.version}Functions.c"
-    sources = [wrapper, "instance.c", spec.model_c, *[f"{g}.c" for g in spec.generated],
-               "model.h", "instance.h", "config.h", "model_tables.h",
-               *[f"{g}.h" for g in spec.generated]]
+    sources = [
+        wrapper,
+        "instance.c",
+        spec.model_c,
+        *[f"{g}.c" for g in spec.generated],
+        "model.h",
+        "instance.h",
+        "config.h",
+        "model_tables.h",
+        *[f"{g}.h" for g in spec.generated],
+    ]
     with tempfile.TemporaryDirectory(prefix="gflqr-fmu-") as tmp:
         build = Path(tmp)
         sdir = build / "sources"
@@ -572,9 +671,14 @@ def _build(spec: _Spec, system: System, path: Path, compiler: str | None) -> Pat
             )
         (build / "modelDescription.xml").write_text(
             render_model_description(
-                spec.layout, spec.version, model_name=spec.identifier,
-                model_identifier=spec.identifier, token=token, description=spec.description,
-                sources=sources, sim=system.cfg.sim,
+                spec.layout,
+                spec.version,
+                model_name=spec.identifier,
+                model_identifier=spec.identifier,
+                token=token,
+                description=spec.description,
+                sources=sources,
+                sim=system.cfg.sim,
             )
         )
         rdir = build / "resources"
@@ -606,16 +710,25 @@ def reference_csv(steps: StepFunctions, ctrl: np.ndarray, system: System) -> str
     n = system.n
     x0, xs = _reference_case(system)
     eng = Engine(steps, system.cfg.sim, system.tau_max, threads=1)
-    res = eng.run(x0[None], xs[None], np.asarray(ctrl, float)[None],
-                  system.dyn.nominal_params[None], n_traj=1).run(0)
+    res = eng.run(
+        x0[None], xs[None], np.asarray(ctrl, float)[None], system.dyn.nominal_params[None], n_traj=1
+    ).run(0)
     assert res.states is not None and res.torques is not None
     aux = res.extras.get("aux", np.zeros((res.steps, len(steps.aux_names))))
-    cols = ["time", *_state_names(n), *[f"theta{i + 1}_ref" for i in range(n)],
-            *[f"tau{i + 1}" for i in range(n)], *steps.aux_names]
+    cols = [
+        "time",
+        *_state_names(n),
+        *[f"theta{i + 1}_ref" for i in range(n)],
+        *[f"tau{i + 1}" for i in range(n)],
+        *steps.aux_names,
+    ]
     lines = [",".join(cols)]
     for k in range(res.steps + 1):
-        outs = (list(res.torques[k]) + list(aux[k])) if k < res.steps else [np.nan] * (
-            n + len(steps.aux_names))
+        outs = (
+            (list(res.torques[k]) + list(aux[k]))
+            if k < res.steps
+            else [np.nan] * (n + len(steps.aux_names))
+        )
         row = [k * system.cfg.sim.dt, *res.states[k], *xs[:n], *outs]
         lines.append(",".join(_num(v) for v in row))
     return "\n".join(lines) + "\n"
@@ -631,8 +744,11 @@ def _open_loop_csv(system: System, seconds: float = 2.0) -> str:
     cols = ["time", *_state_names(n), *[f"tau{i + 1}" for i in range(n)]]
     lines = [",".join(cols)]
     for k in range(k_max + 1):
-        tau = 0.2 * system.tau_max * np.sin(np.arange(1, n + 1) * k * dt) if k < k_max else (
-            np.full(n, np.nan))
+        tau = (
+            0.2 * system.tau_max * np.sin(np.arange(1, n + 1) * k * dt)
+            if k < k_max
+            else (np.full(n, np.nan))
+        )
         lines.append(",".join(_num(v) for v in [k * dt, *x, *tau]))
         if k < k_max:
             x = np.asarray(system.rk4(x, tau, p)).ravel()
@@ -651,8 +767,11 @@ def _resolve(
         if ctrl is None:
             raise FmuError(f"exporting step Functions '{controller.name}' needs their ctrl values")
         steps = controller
-        names = list(ctrl_names) if ctrl_names is not None else [
-            f"ctrl[{i + 1}]" for i in range(steps.n_ctrl)]
+        names = (
+            list(ctrl_names)
+            if ctrl_names is not None
+            else [f"ctrl[{i + 1}]" for i in range(steps.n_ctrl)]
+        )
         values = np.asarray(ctrl, dtype=float).ravel()
     else:
         from .artifacts import check_compatible, save_controller
@@ -660,12 +779,16 @@ def _resolve(
         check_compatible(controller, system, "the controller")
         steps = gflqr_steps(system, controller.shape)
         values = controller.vector if ctrl is None else np.asarray(ctrl, dtype=float).ravel()
-        names = list(ctrl_names) if ctrl_names is not None else [
-            f"tree.{n}" for n in controller.shape.param_names()]
+        names = (
+            list(ctrl_names)
+            if ctrl_names is not None
+            else [f"tree.{n}" for n in controller.shape.param_names()]
+        )
         # The controller file travels with the FMU, so validate-fmu can rebuild the law.
         with tempfile.TemporaryDirectory() as tmp:
             resources["controller.json"] = save_controller(
-                controller, Path(tmp) / "controller.json").read_text()
+                controller, Path(tmp) / "controller.json"
+            ).read_text()
     if values.shape != (steps.n_ctrl,):
         raise FmuError(f"law '{steps.name}' takes {steps.n_ctrl} parameters, got {values.size}")
     if len(names) != steps.n_ctrl or len(set(names)) != len(names):
@@ -719,8 +842,15 @@ def export_fmu(
     """
     out = Path(path)
     if plant:
-        return export_plant_fmu(system, out, fmi_version, controller=controller, ctrl=ctrl,
-                                model_identifier=model_identifier, compiler=compiler)
+        return export_plant_fmu(
+            system,
+            out,
+            fmi_version,
+            controller=controller,
+            ctrl=ctrl,
+            model_identifier=model_identifier,
+            compiler=compiler,
+        )
     if controller is None:
         raise FmuError("exporting a controller FMU needs a controller")
     steps, values, names, resources = _resolve(controller, system, ctrl, ctrl_names)
@@ -729,8 +859,12 @@ def export_fmu(
     saturate = bool(system.cfg.plant.saturate)
     layout = controller_layout(n, steps.aux_names, names, values, system.tau_max, saturate)
     defines: dict[str, int | float] = {
-        "N_JOINTS": n, "N_CTRL": steps.n_ctrl, "N_MEM": steps.n_mem,
-        "N_AUX": len(steps.aux_names), "SATURATE": int(saturate), "CONTROL_PERIOD": system.cfg.sim.dt,
+        "N_JOINTS": n,
+        "N_CTRL": steps.n_ctrl,
+        "N_MEM": steps.n_mem,
+        "N_AUX": len(steps.aux_names),
+        "SATURATE": int(saturate),
+        "CONTROL_PERIOD": system.cfg.sim.dt,
         **layout.defines,
     }
     resources["reference.csv"] = reference_csv(steps, values, system)
@@ -845,8 +979,12 @@ class FmuSlave:
         self.vr = {v.name: int(v.valueReference) for v in self.md.modelVariables}
         self.messages: list[tuple[int, str, str]] = []
         ident = self.md.coSimulation.modelIdentifier
-        kw = {"guid": self.md.guid, "modelIdentifier": ident,
-              "unzipDirectory": str(self.unzip_dir), "instanceName": instance_name}
+        kw = {
+            "guid": self.md.guid,
+            "modelIdentifier": ident,
+            "unzipDirectory": str(self.unzip_dir),
+            "instanceName": instance_name,
+        }
         if self.version == 2:
             from fmpy import fmi2
 
@@ -871,8 +1009,9 @@ class FmuSlave:
 
     def _log2(self, env: Any, name: bytes, status: int, category: bytes, message: bytes) -> None:
         # Messages are literal: the wrapper doubled every '%' for the printf-style logger.
-        self.messages.append((int(status), (category or b"").decode(),
-                              (message or b"").decode().replace("%%", "%")))
+        self.messages.append(
+            (int(status), (category or b"").decode(), (message or b"").decode().replace("%%", "%"))
+        )
 
     def _log3(self, env: Any, status: int, category: bytes, message: bytes) -> None:
         self.messages.append((int(status), (category or b"").decode(), (message or b"").decode()))
@@ -893,10 +1032,18 @@ class FmuSlave:
             self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
         else:
             self.fmu.component = self.fmu.fmi3InstantiateCoSimulation(
-                self.fmu.instanceName.encode(), self.md.guid.encode(),
+                self.fmu.instanceName.encode(),
+                self.md.guid.encode(),
                 (str(self.unzip_dir / "resources") + os.sep).encode(),
-                False, logging_on, False, False, (ctypes.c_uint * 0)(), 0, None,
-                self._log3_cb, self._fmi.fmi3IntermediateUpdateCallback(),
+                False,
+                logging_on,
+                False,
+                False,
+                (ctypes.c_uint * 0)(),
+                0,
+                None,
+                self._log3_cb,
+                self._fmi.fmi3IntermediateUpdateCallback(),
             )
             if not self.fmu.component:
                 raise FmuError(f"instantiating {self.md.coSimulation.modelIdentifier} failed")
@@ -907,8 +1054,9 @@ class FmuSlave:
         if self.version == 2:
             s = self._status(self.fmu.fmi2SetupExperiment, c, 0, 0.0, start_time, 0, 0.0)
             return max(s, self._status(self.fmu.fmi2EnterInitializationMode, c))
-        return self._status(self.fmu.fmi3EnterInitializationMode, c, False, 0.0, start_time,
-                            False, 0.0)
+        return self._status(
+            self.fmu.fmi3EnterInitializationMode, c, False, 0.0, start_time, False, 0.0
+        )
 
     def exit_initialization(self) -> int:
         """exitInitializationMode; returns the status."""
@@ -990,8 +1138,17 @@ class FmuSlave:
         if self.version == 2:
             return self._status(self.fmu.fmi2DoStep, c, t, h, 1)
         f = self._flags
-        return self._status(self.fmu.fmi3DoStep, c, t, h, True, ctypes.byref(f[0]),
-                            ctypes.byref(f[1]), ctypes.byref(f[2]), ctypes.byref(self._last))
+        return self._status(
+            self.fmu.fmi3DoStep,
+            c,
+            t,
+            h,
+            True,
+            ctypes.byref(f[0]),
+            ctypes.byref(f[1]),
+            ctypes.byref(f[2]),
+            ctypes.byref(self._last),
+        )
 
     def last_message(self) -> str:
         """The last logged message (empty if none)."""
@@ -1155,8 +1312,13 @@ class FmuReport:
 
     def summary(self) -> dict[str, Any]:
         """Flat dict for the CLI (name = value lines or JSON)."""
-        out: dict[str, Any] = {"fmu": str(self.path), "fmi_version": self.fmi_version,
-                               "kind": self.kind, "passed": self.ok, "cases": self.n_cases}
+        out: dict[str, Any] = {
+            "fmu": str(self.path),
+            "fmi_version": self.fmi_version,
+            "kind": self.kind,
+            "passed": self.ok,
+            "cases": self.n_cases,
+        }
         for k, v in self.max_state_deviation.items():
             out[f"max state deviation, {k}"] = v
         for k, v in self.max_torque_deviation.items():
@@ -1189,8 +1351,13 @@ def library_dependencies(library: Path) -> list[str]:
 def _forbidden_paths() -> list[str]:
     import fmpy
 
-    paths = {tempfile.gettempdir(), str(Path.home()), str(Path.cwd()),
-             str(Path(__file__).resolve().parent.parent), str(Path(fmpy.__file__).resolve().parent)}
+    paths = {
+        tempfile.gettempdir(),
+        str(Path.home()),
+        str(Path.cwd()),
+        str(Path(__file__).resolve().parent.parent),
+        str(Path(fmpy.__file__).resolve().parent),
+    }
     return sorted(p for p in paths if p not in ("/", ""))
 
 
@@ -1203,7 +1370,9 @@ def archive_paths(path: Path) -> list[str]:
             data = zf.read(info)
             for needle in needles:
                 if needle in data:
-                    problems.append(f"{info.filename} contains the absolute path '{needle.decode()}'")
+                    problems.append(
+                        f"{info.filename} contains the absolute path '{needle.decode()}'"
+                    )
     return problems
 
 
@@ -1214,8 +1383,7 @@ def _read_reference(text: str) -> tuple[list[str], np.ndarray]:
     return cols, data
 
 
-def _compare(name: str, runs: Sequence[CoSimRun], ref: Any, report: FmuReport,
-             tol: float) -> None:
+def _compare(name: str, runs: Sequence[CoSimRun], ref: Any, report: FmuReport, tol: float) -> None:
     """Compare co-simulated runs with an engine batch result."""
     dx = dtau = 0.0
     mismatches = 0
@@ -1327,8 +1495,7 @@ def check_fmu(
     return report
 
 
-def _check_reference(unzip: Path, csv: Path, report: FmuReport, system: System,
-                     tol: float) -> None:
+def _check_reference(unzip: Path, csv: Path, report: FmuReport, system: System, tol: float) -> None:
     """Co-simulate the shipped reference case and compare with its CSV."""
     if not csv.is_file():
         report.problems.append("resources/reference.csv is missing")
@@ -1347,12 +1514,17 @@ def _check_reference(unzip: Path, csv: Path, report: FmuReport, system: System,
         else:
             # Drive the plant with the reference torques (open loop).
             slave.instantiate()
-            _setup(slave, {f"{nm}_0": float(v) for nm, v in zip(_state_names(n), data[0, sx],
-                                                                  strict=True)})
+            _setup(
+                slave,
+                {f"{nm}_0": float(v) for nm, v in zip(_state_names(n), data[0, sx], strict=True)},
+            )
             xs_list = [slave.get(_state_names(n))]
             for k in range(len(data) - 1):
-                _ok(slave, slave.set({f"tau{i + 1}": float(data[k, st[i]]) for i in range(n)}),
-                    "set tau")
+                _ok(
+                    slave,
+                    slave.set({f"tau{i + 1}": float(data[k, st[i]]) for i in range(n)}),
+                    "set tau",
+                )
                 _ok(slave, slave.do_step(k * sim.dt, sim.dt), "doStep")
                 xs_list.append(slave.get(_state_names(n)))
             slave.free_instance()
@@ -1400,8 +1572,9 @@ def _check_closed_loop(
         plant_slave = stack.enter_context(FmuSlave(plant_fmu, "plant"))
         name = "plant FMU vs engine"
         with _timer(report, name):
-            runs = [cosimulate(ctrl_slave, plant_slave, x0[i], xs[i], sim)
-                    for i in range(len(picked))]
+            runs = [
+                cosimulate(ctrl_slave, plant_slave, x0[i], xs[i], sim) for i in range(len(picked))
+            ]
         _compare(name, runs, ref, report, tol)
         name = "system.rk4 vs engine"
         with _timer(report, name):

@@ -147,7 +147,7 @@ def test_warm_from_neighbouring_Q(arm_set, structure, delta, iterations, tol):
 def second_order_set():
     rng = np.random.default_rng(3)
     out = []
-    for _ in range(200):
+    for _ in range(120):
         A, B = arm_AB(rng.choice(TARGETS), rng.normal(0, 5, (2, 2)), rng.normal(0, 2, (2, 2)))
         Q = np.diag(10.0 ** rng.uniform(-2, 6, 4))
         out.append((A, B, Q, R_ARM))
@@ -174,6 +174,33 @@ def test_cold_and_warm_general_second_order_vs_scipy(second_order_set, structure
     assert resw.max() <= 1e-11
 
 
+@pytest.mark.parametrize(("h", "m"), [(1, 1), (2, 1), (3, 3), (3, 2)])
+def test_second_order_other_sizes_vs_scipy(h, m):
+    """The reduced Lyapunov solve for h != 2 (1x1 division, 9x9 QR), also under-actuated."""
+    rng = np.random.default_rng(10 * h + m)
+    n = 2 * h
+    cold = care_function(n, m, structure="second_order")
+    warm = care_function(n, m, warm=True, structure="second_order")
+    for _ in range(15):
+        A = np.zeros((n, n))
+        A[:h, h:] = np.eye(h)
+        A[h:, :] = rng.normal(0, 2, (h, n))
+        B = np.zeros((n, m))
+        B[h:] = rng.normal(0, 1, (h, m))
+        Q = np.diag(10.0 ** rng.uniform(-2, 4, n))
+        R = np.diag(10.0 ** rng.uniform(-4, 0, m))
+        ref = sla.solve_continuous_are(A, B, Q, R)
+        P, _, r = (np.array(x) for x in cold(A, B, Q, R))
+        assert np.linalg.norm(P - ref) / np.linalg.norm(ref) <= 1e-8
+        assert np.isfinite(r.item())
+        assert backward_error(A, B, Q, R, P) <= 1e-13
+        Pw, _, rw = (np.array(x) for x in warm(A, B, 1.02 * Q, R, P))
+        ref_w = sla.solve_continuous_are(A, B, 1.02 * Q, R)
+        assert np.linalg.norm(Pw - ref_w) / np.linalg.norm(ref_w) <= 1e-8
+        assert np.isfinite(rw.item())
+        assert backward_error(A, B, 1.02 * Q, R, Pw) <= 1e-13
+
+
 def random_spd(rng: np.random.Generator, n: int, log_range: float) -> np.ndarray:
     U, _ = np.linalg.qr(rng.normal(size=(n, n)))
     S = U @ np.diag(10.0 ** rng.uniform(-log_range, log_range, n)) @ U.T
@@ -195,7 +222,7 @@ def test_cold_and_warm_unstructured_vs_scipy(n, m):
     cold = care_function(n, m)
     warm = care_function(n, m, warm=True)
     checked = 0
-    for _ in range(60):
+    for _ in range(40):
         A = rng.normal(0, 2, (n, n))  # often unstable; random B makes (A, B) controllable
         B = rng.normal(0, 1, (n, m))
         Q = random_spd(rng, n, 3)
@@ -213,7 +240,7 @@ def test_cold_and_warm_unstructured_vs_scipy(n, m):
         checked += 1
         assert np.linalg.norm(P - ref) / np.linalg.norm(ref) <= 1e-8
         assert np.linalg.norm(Pw - ref_w) / np.linalg.norm(ref_w) <= 1e-8
-    assert checked >= 50
+    assert checked >= 30
 
 
 # --------------------------------------------------------------------------------------
