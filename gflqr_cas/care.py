@@ -27,15 +27,22 @@ rounding floor that the sign function hits on the widest ``Q`` spreads.
 ``P_prev``: with ``K = R^{-1} B^T P``, ``Ac = A - B K`` and the CARE residual ``Res(P)``,
 solve the Lyapunov equation ``Ac^T D + D Ac = -Res(P)`` and set ``P <- P + D``.  Because
 the correction form only needs the *correction* to be accurate relative to its own size,
-the Lyapunov solve does not limit the final accuracy.  The Lyapunov equation is solved as
-a small dense linear system by Householder QR (backward stable without pivoting):
+the Lyapunov solve does not limit the final accuracy (the residual is always evaluated
+from the data).  The Lyapunov equation is solved as a small dense linear system:
 
-* ``structure="general"``: the ``n(n+1)/2`` unknowns of the symmetric ``D``;
+* ``structure="general"``: the ``n(n+1)/2`` unknowns of the symmetric ``D`` (Kronecker
+  form), by Householder QR, which is backward stable without pivoting;
 * ``structure="second_order"`` (``A = [[0, I], [A21, A22]]``, ``B = [[0], [B2]]``, the
-  structure of every linearisation of a mechanical system): the ``(1,2)`` block of the
-  Lyapunov equation gives ``D11`` explicitly, leaving ``h^2 + h(h+1)/2`` unknowns
-  (7 instead of 10 for ``n = 4``), and the structural zeros of ``A`` and ``B`` are
-  skipped everywhere by CasADi's sparsity propagation.
+  structure of every linearisation of a mechanical system, with or without gravity):
+  two block equations have identity coefficients and are eliminated exactly, leaving
+  ``h^2`` unknowns for ``n = 2h`` -- a 4x4 system for the arm instead of 10x10, solved in
+  closed form (2x2-minor expansion: short dependency chains, no pivoting).  The
+  structural zeros of ``A`` and ``B`` are skipped everywhere by CasADi's sparsity
+  propagation; when the SX builders are given a constant ``A`` (e.g. ``[[0, I], [0, 0]]``)
+  and a ``B`` with structural zeros on top, the constants fold into the graph as well.
+
+Measured (``benchmarks/care.py``, gcc -O3, AMD EPYC): warm solve with the default 3
+Newton steps ~0.36 us, cold solve ~2 us, scipy ~700 us.
 
 Failure reporting
 -----------------
@@ -46,7 +53,9 @@ not positive definite (for ``Q > 0`` the positive definite solution is the stabi
 one, so this catches a warm start from a non-stabilising ``P_prev``) and ``+inf`` when a
 ``structure="second_order"`` function is fed an ``A`` or ``B`` without that structure.
 Compiled callers should treat ``!(residual <= tol)`` as failure (this is also true for
-NaN) and fall back to the cold solve.
+NaN) and fall back to the cold solve.  The floor of this residual is about
+``eps ||P B R^{-1} B^T P|| / ||Q||``, which is ~1e-15 for the arm but can exceed 1e-10 for
+data with ``||P|| >> ||Q||`` (e.g. strongly unstable ``A``); choose ``tol`` accordingly.
 
 Requirements on the data: ``Q`` and ``R`` symmetric positive definite (only their
 symmetric parts are used), ``(A, B)`` stabilisable.
@@ -81,7 +90,7 @@ __all__ = [
 #: enough even for ``Q in [1e-6, 1e10]^4``, so the default has an iteration of margin.
 SIGN_ITERATIONS = 8
 #: Newton-Kleinman refinement steps after the sign function in the cold solve.  The
-#: sign function converges in as many iterations on general (non-normal, unstable) data,
+#: sign function also converges within 8 iterations on general (non-normal, unstable) data,
 #: but its accuracy is then limited by the conditioning of the sign computation (relative
 #: residuals of 1e-3..1e1 were seen on random 4x4 problems with eigenvalues near the
 #: imaginary axis); Newton from that stabilising point converges quadratically.  One
@@ -99,7 +108,7 @@ Structure = Literal["auto", "general", "second_order"]
 
 _TINY = 1e-300  # floor of ||Q||_F in the relative residual (keeps Q = 0 from dividing by 0)
 
-Matrix = Any  # ca.SX, ca.MX, ca.DM or a 2-D numpy array (casadi ships no type stubs)
+Matrix = Any  # ca.SX, ca.MX, ca.DM or a 2-D numpy array (casadi's type hints are partial)
 Scalar = Any  # a 1x1 ca.SX
 _Rows = list[list[Scalar]]
 
@@ -208,9 +217,10 @@ def _qr_solve(M: Matrix, b: Sequence[Scalar]) -> list[Scalar]:
     """Solve the square system ``M x = b`` by Householder QR.
 
     Householder QR is backward stable without pivoting; Gaussian elimination would need
-    data-dependent row exchanges (and does break down without them, e.g. for a decoupled
-    double integrator with equal channels).  Columns whose part below the diagonal is
-    structurally zero are skipped, so the sparsity of the Lyapunov systems is used.  Sums
+    data-dependent row exchanges, which an expression graph can only emulate at a high
+    cost (the 7x7 form of the second-order Lyapunov system, for one, breaks down without
+    them for a decoupled double integrator with equal channels).  Columns whose part
+    below the diagonal is structurally zero are skipped, so sparsity is used.  Sums
     are pairwise and the reciprocals of the diagonal of ``R`` are formed as soon as each
     column is done, which keeps divisions off the back-substitution's dependency chain.
     """

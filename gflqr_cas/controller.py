@@ -102,7 +102,7 @@ def static_gain_steps(system: System) -> StepFunctions:
     K = ca.reshape(ctrl, n, 2 * n)
     u = -K @ (x - xstar)
     tau = saturate(u, system.tau_max, system.cfg.plant.saturate)
-    f = _step_function("lqr_step", syms, system, tau, mem, _all_finite(x), u)
+    f = _step_function("lqr_step", syms, system, tau, mem, _all_finite(x, u), u)
     names = tuple(f"u{i + 1}" for i in range(n))
     return StepFunctions("lqr", f, f, n * 2 * n, 1, names)
 

@@ -1150,6 +1150,36 @@ class FmuSlave:
             ctypes.byref(self._last),
         )
 
+    def call(self, function: str, *args: Any) -> int:
+        """Call an FMI function on the instance (``fmi2...``/``fmi3...``); returns the status."""
+        return self._status(getattr(self.fmu, function), self.fmu.component, *args)
+
+    def get_state(self) -> Any:
+        """getFMUstate: a new FMU state (raises on a refused call)."""
+        return self.fmu.getFMUstate() if self.version == 2 else self.fmu.getFMUState()
+
+    def set_state(self, state: Any) -> None:
+        """setFMUstate (raises on a refused call)."""
+        if self.version == 2:
+            self.fmu.setFMUstate(state)
+        else:
+            self.fmu.setFMUState(state)
+
+    def free_state(self, state: Any) -> None:
+        """freeFMUstate (raises on a refused call)."""
+        if self.version == 2:
+            self.fmu.freeFMUstate(state)
+        else:
+            self.fmu.freeFMUState(state)
+
+    def serialize(self, state: Any) -> bytes:
+        """serializeFMUstate: the state's bytes."""
+        return bytes(self.fmu.serializeFMUState(state))
+
+    def deserialize(self, data: bytes) -> Any:
+        """deSerializeFMUstate: a new FMU state from bytes (raises on a refused call)."""
+        return self.fmu.deserializeFMUState(data)
+
     def last_message(self) -> str:
         """The last logged message (empty if none)."""
         return self.messages[-1][2] if self.messages else ""
@@ -1172,7 +1202,7 @@ def cosimulate(
     xstar: np.ndarray,
     sim: SimConfig,
     plant_params: np.ndarray | None = None,
-    tau_max: np.ndarray | None = None,
+    start: dict[str, float] | None = None,
 ) -> CoSimRun:
     """Run one closed loop: controller FMU with a plant FMU or the toolkit's ``system.rk4``.
 
@@ -1183,7 +1213,10 @@ def cosimulate(
     steps the plant (controller first). A discarded controller step ends the run as
     :attr:`Status.CARE_FAILED`, like a failed law in the engine.
 
-    Each call instantiates fresh instances and frees them at the end.
+    ``plant_params`` are the plant's scale factors (default nominal), ``start`` more
+    values set on the controller during initialisation (its parameters, e.g.
+    ``tau1_max`` or the law's ``ctrl`` entries). Each call instantiates fresh
+    instances and frees them at the end.
     """
     n = len(x0) // 2
     dt = sim.dt
@@ -1197,10 +1230,9 @@ def cosimulate(
     xs = np.asarray(xstar, dtype=float)
     pp = np.ascontiguousarray(np.ones(2 * n) if plant_params is None else plant_params, float)
     controller.instantiate()
-    start = {f"theta{i + 1}_ref": float(xs[i]) for i in range(n)}
-    if tau_max is not None:
-        start.update({f"tau{i + 1}_max": float(tau_max[i]) for i in range(n)})
-    _setup(controller, start)
+    values = {f"theta{i + 1}_ref": float(xs[i]) for i in range(n)}
+    values.update(start or {})
+    _setup(controller, values)
     fmu_plant = isinstance(plant, FmuSlave)
     if isinstance(plant, FmuSlave):
         p_tau = plant.refs([f"tau{i + 1}" for i in range(n)])

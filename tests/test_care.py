@@ -180,7 +180,9 @@ def test_second_order_other_sizes_vs_scipy(h, m):
     rng = np.random.default_rng(10 * h + m)
     n = 2 * h
     cold = care_function(n, m, structure="second_order")
-    warm = care_function(n, m, warm=True, structure="second_order")
+    # Random under-actuated data are far worse conditioned than the arm (cond(P) up to 1e7
+    # here): a 2% change of Q then needs 4-5 Newton steps instead of the default 3.
+    warm = care_function(n, m, warm=True, iterations=5, structure="second_order")
     for _ in range(15):
         A = np.zeros((n, n))
         A[:h, h:] = np.eye(h)
