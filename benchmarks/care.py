@@ -28,7 +28,9 @@ import scipy.linalg as sla
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from gflqr_cas.care import WARM_ITERATIONS, care_function
+import casadi as ca
+
+from gflqr_cas.care import WARM_ITERATIONS, care_function, care_warm
 
 DRIVER = r"""
 #include <stdlib.h>
@@ -201,6 +203,18 @@ def main() -> None:
                 label = f"{'warm' if warm else 'cold'} ({st}"
                 label += f", {WARM_ITERATIONS} Newton steps)" if warm else ")"
                 rows.append((label, times, err, f.n_instructions(), cs.code_bytes))
+        # The SX builders fold constants: A = [[0, I], [0, 0]] given as a constant (no
+        # gravity, linearised at rest) and B = [[0], [B2]] with structural zeros.
+        B2 = ca.SX.sym("B2", 2, 2)
+        Qs, Rs, Ps = ca.SX.sym("Q", 4, 4), ca.SX.sym("R", 2, 2), ca.SX.sym("P_prev", 4, 4)
+        outs = care_warm(ca.DM(A[0]), ca.vertcat(ca.SX(2, 2), B2), Qs, Rs, Ps)
+        f = ca.Function("care_warm_const_a", [B2, Qs, Rs, Ps], list(outs))
+        cs = CompiledSolve(f, work, args.cflags)
+        times, out = cs.run([B[:, 2:, :], Q, R, P_prev], args.reps)
+        P = out[:, :16].reshape(-1, 4, 4).transpose(0, 2, 1)
+        err = max(np.linalg.norm(P[i] - ref[i]) / np.linalg.norm(ref[i]) for i in range(len(probs)))
+        label = f"warm (inlined, constant A, {WARM_ITERATIONS} steps)"
+        rows.append((label, times, err, f.n_instructions(), cs.code_bytes))
 
     t_sc = np.empty(args.scipy_calls)
     for i in range(args.scipy_calls):

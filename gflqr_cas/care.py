@@ -71,6 +71,8 @@ import casadi as ca
 import numpy as np
 import numpy.typing as npt
 
+from .errors import CareError  # re-exported: the toolkit's error for Riccati failures
+
 __all__ = [
     "REFINE_STEPS",
     "SIGN_ITERATIONS",
@@ -98,10 +100,10 @@ SIGN_ITERATIONS = 8
 REFINE_STEPS = 2
 #: Newton-Kleinman steps of the warm solve.  The error is roughly squared per step.
 #: Measured from the solution for ``Q (1 + u)``, ``u`` uniform in ``[-delta, delta]``
-#: (arm, ``Q in [1e-2, 1e6]^4``), max relative error: 2 steps give ~5e-12 for
-#: ``delta = 1e-3`` and ~2e-10 for ``delta = 1e-2``; 3 steps reach the rounding level
-#: (~1e-14) up to ``delta = 5e-2``.  A log-space fuzzy output moving ~0.01 decade per
-#: control step changes ``Q`` by a few percent, hence 3.
+#: per entry (arm, 2000 problems, ``Q in [1e-2, 1e6]^4``), max relative error of ``P``:
+#: 2 steps: 2e-14 (``delta = 1e-3``), 4e-10 (``1e-2``), 2e-8 (``3e-2``); 3 steps: 6e-16
+#: up to ``delta = 3e-2``, 6e-14 at ``5e-2``, 6e-12 at ``1e-1``.  A log-space fuzzy
+#: output moving ~0.01 decade per control step changes ``Q`` by a few percent, hence 3.
 WARM_ITERATIONS = 3
 
 Structure = Literal["auto", "general", "second_order"]
@@ -111,10 +113,6 @@ _TINY = 1e-300  # floor of ||Q||_F in the relative residual (keeps Q = 0 from di
 Matrix = Any  # ca.SX, ca.MX, ca.DM or a 2-D numpy array (casadi's type hints are partial)
 Scalar = Any  # a 1x1 ca.SX
 _Rows = list[list[Scalar]]
-
-
-class CareError(ArithmeticError):
-    """The CARE could not be solved; the message names the problem."""
 
 
 # --------------------------------------------------------------------------------------
@@ -321,9 +319,10 @@ def _inv4(M: Matrix) -> Matrix:
     """Inverse of a 4x4 matrix by the Laplace expansion in 2x2 minors.
 
     About 150 operations of dependency depth ~6 plus one division, against a
-    sequential chain of 4 square roots and divisions for QR; Cramer's rule is
-    insensitive to row and column scaling, which is what the reduced Lyapunov systems
-    lack.  A singular matrix gives inf/NaN.
+    sequential chain of 4 square roots and divisions for QR.  Cramer's rule is also
+    insensitive to row and column scaling, and the reduced Lyapunov systems are badly
+    scaled (2-norm condition numbers up to ~1e9 on the arm, harmless for the Newton
+    correction).  A singular matrix gives inf/NaN.
     """
     m = _rows(M)
     s = [
@@ -373,7 +372,7 @@ def _inv4(M: Matrix) -> Matrix:
 
 
 def _small_solve(M: Matrix, b: Sequence[Scalar]) -> list[Scalar]:
-    """Solve ``M x = b``: closed form up to 4x4 (short dependency chains), else QR."""
+    """Solve ``M x = b``: closed form for the 1x1 and 4x4 systems of ``h = 1, 2``, else QR."""
     n = M.shape[0]
     if n == 1:
         return [b[0] / M[0, 0]]

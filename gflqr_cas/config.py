@@ -59,6 +59,9 @@ class LqrConfig:
     q_log10_min: float = -2.0
     q_log10_max: float = 6.0
     care_tol: float = 1e-8  # largest accepted relative Riccati residual
+    # Newton-Kleinman steps of the warm-started solve; a step whose residual still
+    # exceeds care_tol is redone with the cold solve.
+    warm_iterations: int = 6
 
 
 @dataclass(frozen=True)
@@ -118,6 +121,10 @@ def _coerce(section: str, name: str, value: Any, default: Any) -> Any:
         if not isinstance(value, bool):
             raise ConfigError(f"{where} must be true or false, got {value!r}")
         return value
+    if isinstance(default, int) and not isinstance(default, bool):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return value
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} must be a number, got {value!r}")
@@ -172,6 +179,8 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"[lqr] r must be positive, got {cfg.lqr.r}")
     if cfg.lqr.linearize not in ("target", "state"):
         raise ConfigError(f"[lqr] linearize must be 'target' or 'state', got {cfg.lqr.linearize!r}")
+    if cfg.lqr.warm_iterations < 0:
+        raise ConfigError(f"[lqr] warm_iterations must be >= 0, got {cfg.lqr.warm_iterations}")
     if not cfg.lqr.q_log10_min < cfg.lqr.q_log10_max:
         raise ConfigError("[lqr] q_log10_min must be below q_log10_max")
     if len(cfg.plant.gravity) != 3:

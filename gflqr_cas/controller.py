@@ -147,7 +147,9 @@ def _riccati_law(
     Q = ca.diag(q)
     R = cfg.r * ca.DM.eye(n)
     if warm:
-        P, K, res = care.care_warm(A, B, Q, R, ca.reshape(mem, 2 * n, 2 * n))
+        P, K, res = care.care_warm(
+            A, B, Q, R, ca.reshape(mem, 2 * n, 2 * n), iterations=cfg.warm_iterations
+        )
     else:
         P, K, res = care.care_cold(A, B, Q, R)
     u = -K @ (x - xstar)
