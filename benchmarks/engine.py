@@ -118,28 +118,34 @@ def main() -> None:
         P = sla.solve_continuous_are(A, B, np.diag(qq), r * np.eye(2), balanced=False)
         return -(B.T @ P / r) @ (x - c.xstar)
 
-    rows = []
-    for name, law, steps, eng, ctrl in (
-        ("static LQR", lambda x: -K @ (x - c.xstar), lqr_steps, lqr_eng, K.ravel(order="F")),
-        ("GF-LQR", gf_law, gf_steps, gf_eng, vec),
-    ):
+    batch_x0, batch_xs = np.repeat(x0, 20, 0), np.repeat(xs, 20, 0)
+    k_batch = np.repeat(np.array([lqr_gain(system, s, q).ravel(order="F") for s in xs]), 20, 0)
+
+    def measure(name, law, steps, eng, ctrl, ctrl_batch):
         py = median(lambda: python_loop(system, c.x0, c.xstar, 300, law), args.repeats)
         vm = median(lambda: vm_per_step(steps.rest, c.x0, c.xstar, ctrl, 599), args.repeats)
-        batch = np.repeat(x0, 20, 0), np.repeat(xs, 20, 0)
-        ctrl_b = ctrl if ctrl.ndim == 1 else ctrl
-        if name == "static LQR":
-            ctrl_b = np.array([lqr_gain(system, s, q).ravel(order="F") for s in batch[1][::20]])
-            ctrl_b = np.repeat(ctrl_b, 20, 0)
-        one = median(lambda: engine_per_step(eng, *batch, ctrl_b, 1)[0], args.repeats)
-        allc = median(lambda: engine_per_step(eng, *batch, ctrl_b, cores)[0], args.repeats)
-        rows.append((name, py, vm, one, allc))
+        one = median(
+            lambda: engine_per_step(eng, batch_x0, batch_xs, ctrl_batch, 1)[0], args.repeats
+        )
+        allc = median(
+            lambda: engine_per_step(eng, batch_x0, batch_xs, ctrl_batch, cores)[0], args.repeats
+        )
+        return name, py, vm, one, allc
+
+    k_vec = K.ravel(order="F")
+    rows = [
+        measure("static LQR", lambda x: -K @ (x - c.xstar), lqr_steps, lqr_eng, k_vec, k_batch),
+        measure("GF-LQR", gf_law, gf_steps, gf_eng, vec, vec),
+    ]
 
     print(f"closed-loop step, median of {args.repeats} (GF-LQR with {label}; {cores} cores)")
-    print(f"{'law':<11}{'python':>12}{'casadi VM':>12}{'C 1 thread':>12}{'C all':>12}"
-          f"{'py/C1':>9}{'VM/C1':>9}")
+    print(
+        f"{'law':<11}{'python':>12}{'casadi VM':>12}{'C 1 thread':>12}{'C all':>12}"
+        f"{'py/C1':>9}{'VM/C1':>9}"
+    )
     for name, py, vm, one, allc in rows:
-        print(f"{name:<11}{py * 1e6:10.2f}us{vm * 1e6:10.2f}us{one * 1e6:10.3f}us{allc * 1e6:10.3f}us"
-              f"{py / one:9.0f}{vm / one:9.1f}")
+        times = f"{py * 1e6:10.2f}us{vm * 1e6:10.2f}us{one * 1e6:10.3f}us{allc * 1e6:10.3f}us"
+        print(f"{name:<11}{times}{py / one:9.0f}{vm / one:9.1f}")
 
     n = args.runs
     reps = int(np.ceil(n / len(x0)))
@@ -149,9 +155,11 @@ def main() -> None:
     res = gf_eng.run(bx0, bxs, vec, np.ones(4))
     wall = time.perf_counter() - t0
     rate = n / wall
-    print(f"batch of {n} GF-LQR runs on the 88 cases: {wall:.1f} s, {rate:,.0f} runs/s, "
-          f"{res.steps.sum() / n:.0f} steps/run, success {res.success.mean():.1%}, "
-          f"cold Riccati solves/run {res.cold_solves.mean():.1f}")
+    print(
+        f"batch of {n} GF-LQR runs on the 88 cases: {wall:.1f} s, {rate:,.0f} runs/s, "
+        f"{res.steps.sum() / n:.0f} steps/run, success {res.success.mean():.1%}, "
+        f"cold Riccati solves/run {res.cold_solves.mean():.1f}"
+    )
     print(f"paper-size study (1,001,088 GF-LQR runs) at this rate: {1_001_088 / rate / 60:.1f} min")
 
 

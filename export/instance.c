@@ -28,6 +28,15 @@ typedef struct {
   Core core;
 } StateHeader;
 
+/* What an fmiXFMUState points to: the instance's list link, then the header and
+ * the model data. Only header and data are serialised (no pointers leave). */
+typedef struct {
+  Link link;
+  StateHeader header;
+} StateBox;
+
+#define BOX_DATA(box) ((unsigned char *)(box) + sizeof(StateBox))
+
 const char *instance_token(void) { return INSTANTIATION_TOKEN; }
 
 static unsigned long long token_hash(void) {
@@ -124,6 +133,7 @@ Instance *instance_new(const char *name, void *(*alloc)(size_t, size_t), void (*
     return NULL;
   }
   memcpy(inst->name, name, len + 1);
+  inst->states.prev = inst->states.next = &inst->states;
   inst->logger.instance = inst;
   inst->logger.log = model_log_hook;
   model_setup(inst->data);
@@ -131,9 +141,18 @@ Instance *instance_new(const char *name, void *(*alloc)(size_t, size_t), void (*
   return inst;
 }
 
+static void box_free(Instance *inst, StateBox *box) {
+  box->link.prev->next = box->link.next;
+  box->link.next->prev = box->link.prev;
+  inst->release(box);
+}
+
 void instance_free(Instance *inst) {
   if (!inst) return;
   void (*release)(void *) = inst->release;
+  /* FMI: freeing an instance frees all it allocated, FMU states included. */
+  if (inst->states.next)
+    while (inst->states.next != &inst->states) box_free(inst, (StateBox *)inst->states.next);
   if (inst->name) release(inst->name);
   if (inst->data) release(inst->data);
   if (inst->work) release(inst->work);
@@ -343,12 +362,7 @@ static size_t blob_size(void) { return sizeof(StateHeader) + model_data_size(); 
 
 size_t instance_state_size(void) { return blob_size(); }
 
-static int state_ok(Instance *inst, const char *function, const void *state) {
-  const StateHeader *h = (const StateHeader *)state;
-  if (!h) {
-    instance_logf(inst, MODEL_ERROR, LOG_ERROR, "%s: FMU state is NULL", function);
-    return 0;
-  }
+static int header_ok(Instance *inst, const char *function, const StateHeader *h) {
   if (h->magic != STATE_MAGIC || h->token != token_hash() || h->data_size != model_data_size()) {
     instance_logf(inst, MODEL_ERROR, LOG_ERROR, "%s: not an FMU state of %s (instantiation token %s)",
                   function, MODEL_IDENTIFIER, INSTANTIATION_TOKEN);
@@ -357,14 +371,26 @@ static int state_ok(Instance *inst, const char *function, const void *state) {
   return 1;
 }
 
-static void fill_state(Instance *inst, void *state) {
-  StateHeader *h = (StateHeader *)state;
-  h->magic = STATE_MAGIC;
-  h->token = token_hash();
-  h->data_size = model_data_size();
-  h->reserved = 0;
-  h->core = inst->core;
-  memcpy((unsigned char *)state + sizeof(StateHeader), inst->data, model_data_size());
+static StateBox *box_of(Instance *inst, const char *function, const void *state) {
+  if (!state) {
+    instance_logf(inst, MODEL_ERROR, LOG_ERROR, "%s: FMU state is NULL", function);
+    return NULL;
+  }
+  StateBox *box = (StateBox *)state;
+  return header_ok(inst, function, &box->header) ? box : NULL;
+}
+
+static StateBox *box_new(Instance *inst, const char *function) {
+  StateBox *box = (StateBox *)zalloc(inst, sizeof(StateBox) + model_data_size());
+  if (!box) {
+    instance_logf(inst, MODEL_ERROR, LOG_ERROR, "%s: out of memory", function);
+    return NULL;
+  }
+  box->link.next = inst->states.next;
+  box->link.prev = &inst->states;
+  inst->states.next->prev = &box->link;
+  inst->states.next = &box->link;
+  return box;
 }
 
 ModelStatus instance_get_state(Instance *inst, const char *function, void **state) {
@@ -373,26 +399,27 @@ ModelStatus instance_get_state(Instance *inst, const char *function, void **stat
     return MODEL_ERROR;
   }
   /* A non-NULL *state is one we returned before: overwrite it in place. */
-  if (*state && !state_ok(inst, function, *state)) return MODEL_ERROR;
-  void *blob = *state ? *state : zalloc(inst, blob_size());
-  if (!blob) {
-    instance_logf(inst, MODEL_ERROR, LOG_ERROR, "%s: out of memory", function);
-    return MODEL_ERROR;
-  }
-  fill_state(inst, blob);
-  *state = blob;
+  StateBox *box = *state ? box_of(inst, function, *state) : box_new(inst, function);
+  if (!box) return MODEL_ERROR;
+  box->header.magic = STATE_MAGIC;
+  box->header.token = token_hash();
+  box->header.data_size = model_data_size();
+  box->header.reserved = 0;
+  box->header.core = inst->core;
+  memcpy(BOX_DATA(box), inst->data, model_data_size());
+  *state = box;
   return MODEL_OK;
 }
 
 ModelStatus instance_set_state(Instance *inst, const char *function, const void *state) {
-  if (!state_ok(inst, function, state)) return MODEL_ERROR;
-  const StateHeader *h = (const StateHeader *)state;
-  if (!(h->core.mode & MODE_ANY)) {
+  StateBox *box = box_of(inst, function, state);
+  if (!box) return MODEL_ERROR;
+  if (!(box->header.core.mode & MODE_ANY)) {
     instance_logf(inst, MODEL_ERROR, LOG_ERROR, "%s: FMU state has an invalid mode", function);
     return MODEL_ERROR;
   }
-  inst->core = h->core;
-  memcpy(inst->data, (const unsigned char *)state + sizeof(StateHeader), model_data_size());
+  inst->core = box->header.core;
+  memcpy(inst->data, BOX_DATA(box), model_data_size());
   return MODEL_OK;
 }
 
@@ -402,23 +429,26 @@ ModelStatus instance_free_state(Instance *inst, const char *function, void **sta
     return MODEL_ERROR;
   }
   if (!*state) return MODEL_OK;
-  if (!state_ok(inst, function, *state)) return MODEL_ERROR;
-  inst->release(*state);
+  StateBox *box = box_of(inst, function, *state);
+  if (!box) return MODEL_ERROR;
+  box_free(inst, box);
   *state = NULL;
   return MODEL_OK;
 }
 
 ModelStatus instance_serialize(Instance *inst, const char *function, const void *state,
                                unsigned char *bytes, size_t size) {
-  if (!state_ok(inst, function, state)) return MODEL_ERROR;
+  StateBox *box = box_of(inst, function, state);
+  if (!box) return MODEL_ERROR;
   if (!bytes || size < blob_size()) {
     instance_logf(inst, MODEL_ERROR, LOG_ERROR, "%s: buffer of %zu bytes, %zu needed", function,
                   bytes ? size : 0, blob_size());
     return MODEL_ERROR;
   }
-  /* The blob is plain 8-byte fields and doubles: its bytes are the serialised form
-   * (same machine architecture, as FMI requires for deserialisation). */
-  memcpy(bytes, state, blob_size());
+  /* Header and data are plain 8-byte fields and doubles: their bytes are the
+   * serialised form (same machine architecture, as FMI requires). */
+  memcpy(bytes, &box->header, sizeof(StateHeader));
+  memcpy(bytes + sizeof(StateHeader), BOX_DATA(box), model_data_size());
   return MODEL_OK;
 }
 
@@ -435,14 +465,11 @@ ModelStatus instance_deserialize(Instance *inst, const char *function, const uns
   }
   StateHeader h;
   memcpy(&h, bytes, sizeof h); /* bytes may be unaligned */
-  if (!state_ok(inst, function, &h)) return MODEL_ERROR;
-  if (*state && !state_ok(inst, function, *state)) return MODEL_ERROR;
-  void *blob = *state ? *state : zalloc(inst, blob_size());
-  if (!blob) {
-    instance_logf(inst, MODEL_ERROR, LOG_ERROR, "%s: out of memory", function);
-    return MODEL_ERROR;
-  }
-  memcpy(blob, bytes, blob_size());
-  *state = blob;
+  if (!header_ok(inst, function, &h)) return MODEL_ERROR;
+  StateBox *box = *state ? box_of(inst, function, *state) : box_new(inst, function);
+  if (!box) return MODEL_ERROR;
+  box->header = h;
+  memcpy(BOX_DATA(box), bytes + sizeof(StateHeader), model_data_size());
+  *state = box;
   return MODEL_OK;
 }

@@ -42,6 +42,11 @@ typedef struct {
 
 typedef struct Instance Instance;
 
+/* FMU states an instance handed out, so that freeing the instance frees them too. */
+typedef struct Link {
+  struct Link *prev, *next;
+} Link;
+
 /* Hands one formatted message to the importer (FMI-version specific). */
 typedef void (*EmitFn)(Instance *inst, ModelStatus status, const char *category,
                        const char *message);
@@ -64,6 +69,7 @@ struct Instance {
   void *data;               /* model_data_size() bytes */
   void *work;               /* model_work_size() bytes */
   ModelLogger logger;
+  Link states;              /* live FMU states (circular list, this is its head) */
 };
 
 Instance *instance_new(const char *name, void *(*alloc)(size_t, size_t), void (*release)(void *),

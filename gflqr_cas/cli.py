@@ -71,7 +71,8 @@ def _config(
     if urdf:
         plant = replace(plant, urdf=urdf)
     if gravity:
-        plant = replace(plant, gravity=tuple(_floats(gravity, 3, "--gravity")))
+        gx, gy, gz = _floats(gravity, 3, "--gravity")
+        plant = replace(plant, gravity=(gx, gy, gz))
     if tau_max:
         plant = replace(plant, tau_max=tuple(_floats(tau_max, 2, "--tau-max")))
     return replace(cfg, plant=plant)

@@ -155,7 +155,7 @@ def _riccati_law(
     u = -K @ (x - xstar)
     tau = saturate(u, system.tau_max, system.cfg.plant.saturate)
     ok = _all_finite(x, xstar, u) * (res <= cfg.care_tol)
-    return u, tau, ca.vec(P), K, ok
+    return u, tau, ca.SX(ca.vec(P)), K, ok
 
 
 def static_q_steps(system: System) -> StepFunctions:

@@ -26,7 +26,7 @@ def dask_map(address: str) -> tuple[Callable[..., Iterable[Any]], Any]:
         raise ConfigError(f"cannot reach the Dask scheduler at '{address}': {exc}") from exc
 
     def _map(fn: Callable[..., Any], *iterables: Iterable[Any]) -> list[Any]:
-        futures = client.map(fn, *iterables, pure=False)
+        futures = client.map(fn, *(list(it) for it in iterables), pure=False)
         return list(client.gather(futures))
 
     return _map, client

@@ -21,7 +21,7 @@ from .config import Config
 from .robot import Arm, load_arm
 
 
-def _skew_cross(a: ca.SX, b: ca.SX) -> ca.SX:
+def _skew_cross(a: ca.SX | ca.DM, b: ca.SX | ca.DM) -> ca.SX:
     return ca.cross(a, b)
 
 
@@ -61,7 +61,7 @@ class ArmDynamics:
         return np.ones(2 * self.n)
 
 
-def _rnea_expr(arm: Arm, q: ca.SX, v: ca.SX, a: ca.SX, p: ca.SX, g: ca.SX) -> ca.SX:
+def _rnea_expr(arm: Arm, q: ca.SX, v: ca.SX, a: ca.SX, p: ca.SX, g: ca.SX | ca.DM) -> ca.SX:
     """Recursive Newton-Euler over SX for a serial chain of revolute joints.
 
     Quantities are expressed in each joint's frame (Pinocchio's local convention):
@@ -83,7 +83,7 @@ def _rnea_expr(arm: Arm, q: ca.SX, v: ca.SX, a: ca.SX, p: ca.SX, g: ca.SX) -> ca
         axis = ca.DM(arm.axes[i])
         # Joint placement in the parent frame; the translation of a child joint
         # scales with the parent link's length.
-        t = ca.DM(placement.translation)
+        t: ca.SX | ca.DM = ca.DM(placement.translation)
         if i > 0:
             t = kl[i - 1] * t
         R0 = ca.DM(placement.rotation)
@@ -106,7 +106,7 @@ def _rnea_expr(arm: Arm, q: ca.SX, v: ca.SX, a: ca.SX, p: ca.SX, g: ca.SX) -> ca
         Rs.append(R)
         ts.append(t)
 
-    tau = [None] * n
+    tau: list[ca.SX] = [ca.SX(0)] * n
     f_child = ca.SX.zeros(3)
     n_child = ca.SX.zeros(3)
     for i in reversed(range(n)):

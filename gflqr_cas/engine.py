@@ -326,8 +326,14 @@ class Engine:
             self._check("plant", plant, self.nplant, n),
         ]
         bounds = [*range(0, n, chunk), n]
-        pieces = [
-            (*(a[lo:hi] for a in arrays), n_traj if lo == 0 else 0)
+        pieces: list[Piece] = [
+            (
+                arrays[0][lo:hi],
+                arrays[1][lo:hi],
+                arrays[2][lo:hi],
+                arrays[3][lo:hi],
+                n_traj if lo == 0 else 0,
+            )
             for lo, hi in itertools.pairwise(bounds)
         ]
         if map is not None:
@@ -338,7 +344,10 @@ class Engine:
             return concat(pool.map(lambda piece: self.run_chunk(*piece), pieces))
 
 
-def _run_piece(engine: Engine, piece: tuple[Any, ...]) -> BatchResult:
+Piece = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]
+
+
+def _run_piece(engine: Engine, piece: Piece) -> BatchResult:
     return engine.run_chunk(*piece)
 
 

@@ -131,7 +131,7 @@ def run_study(
                     cols.append(_rows(case, lo, draws, ctrl_id, res))
                 merged = {c: np.concatenate([part[c] for part in cols]) for c in COLUMNS}
                 tmp = path.with_suffix(".tmp.npz")
-                np.savez(tmp, **merged)
+                np.savez(tmp, **merged)  # type: ignore[arg-type]
                 os.replace(tmp, path)
             done += 1
             if progress:
@@ -147,7 +147,7 @@ def merge_chunks(out_dir: Path) -> dict[str, np.ndarray]:
         raise FileNotFoundError(f"no robustness chunks under '{out_dir}'")
     table = {c: np.concatenate([p[c] for p in parts]) for c in COLUMNS}
     tmp = out_dir / "runs.tmp.npz"
-    np.savez_compressed(tmp, **table)
+    np.savez_compressed(tmp, **table)  # type: ignore[arg-type]
     os.replace(tmp, out_dir / "runs.npz")
     return table
 

@@ -147,12 +147,12 @@ def simulate(
         taus.append(np.asarray(tau).ravel())
         auxs.append(np.asarray(aux).ravel())
         states.append(x.copy())
-    steps = len(taus)
+    n_run = len(taus)
     torques = np.array(taus) if taus else np.zeros((0, len(tau_max)))
-    ts, iac, cost, var = finish(status, steps, torques, sim, tau_max)
+    ts, iac, cost, var = finish(status, n_run, torques, sim, tau_max)
     return RolloutResult(
         status=status,
-        steps=steps,
+        steps=n_run,
         ts=ts,
         iac=iac,
         cost=cost,

@@ -222,7 +222,7 @@ class GeneticAlgorithm:
         state = GAState(
             generation=0,
             islands=islands,
-            rng_state=rng.bit_generator.state,
+            rng_state=dict(rng.bit_generator.state),
             migration_interval=10,
             since_migration=0,
             history=[],
@@ -241,13 +241,16 @@ class GeneticAlgorithm:
         pop = len(isl.genes)
         n_elite = max(1, round(isl.elite_frac * pop))
         n_child = pop - n_elite
-        inds = []
+        inds: list[Any] = []
         for g, sc in zip(isl.genes, isl.scores, strict=True):
             ind = creator.GflqrIndividual(g.tolist())
             ind.fitness.values = (float(sc),)
             ind.index = len(inds)
             inds.append(ind)
-        children, rates, ops, parent_means = [], [], [], []
+        children: list[list[int]] = []
+        rates: list[float] = []
+        ops: list[int] = []
+        parent_means: list[float] = []
         state = random.getstate()
         random.setstate(pyrng.getstate())
         try:

@@ -35,10 +35,13 @@ def test_simulate_json_and_plot(capsys, tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "match"),
     [
-        (["simulate", "--start", "180", "--target", "90,45", "--q", "1,1,1,1"], "--start must be 2"),
-        (["simulate", "--start", "a,b", "--target", "90,45", "--q", "1,1,1,1"], "--start must be 2"),
-        (["simulate", "--start", "0,0", "--target", "90,45", "--q", "1,1,1"], "--q must be 4"),
-        (["simulate", "--start", "0,0", "--target", "90,45", "--q", "1,-1,1,1"], "finite and positive"),
+        (["simulate", "--start", "180", "--target", "9,4", "--q", "1,1,1,1"], "--start must be 2"),
+        (["simulate", "--start", "a,b", "--target", "9,4", "--q", "1,1,1,1"], "--start must be 2"),
+        (["simulate", "--start", "0,0", "--target", "9,4", "--q", "1,1,1"], "--q must be 4"),
+        (
+            ["simulate", "--start", "0,0", "--target", "9,4", "--q", "1,-1,1,1"],
+            "finite and positive",
+        ),
         ([*SIM, "--urdf", "/no/such.urdf"], "does not exist"),
         (["simulate", "--start", "0,0"], "Missing option"),
         (["nosuchcommand"], "No such command"),
@@ -57,7 +60,8 @@ def test_broken_urdf_through_console_script(tmp_path: Path) -> None:
     bad.write_text("<robot name='x'><link name='a'>")
     proc = subprocess.run(
         [sys.executable, "-m", "gflqr_cas.cli", *SIM, "--urdf", str(bad)],
-        capture_output=True, text=True,
+        capture_output=True,
+        text=True,
     )
     assert proc.returncode != 0
     lines = proc.stderr.strip().splitlines()

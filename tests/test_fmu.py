@@ -699,8 +699,8 @@ def test_a_thousand_instantiate_free_cycles_leak_nothing(built: Built, version: 
         for _ in range(1000):
             cycle()
         grown = rss() - before
-    # One instance allocates several KiB (its state block and the law's work arrays),
-    # so a leak of it per cycle would grow RSS by megabytes.
+    # One instance allocates about 2.5 KiB (mostly its state block: 222 tree parameters,
+    # the Riccati memory), an FMU state as much again: a leak per cycle would show as MiB.
     assert grown < 512, f"RSS grew by {grown} KiB over 1,000 cycles"
 
 
@@ -746,7 +746,7 @@ int main(int argc, char **argv) {
     fmi2DeSerializeFMUstate(c, buf, n, &s2);
     free(buf);
     fmi2FreeFMUstate(c, &s);
-    fmi2FreeFMUstate(c, &s2);
+    (void)s2; /* left for fmi2FreeInstance, which frees the instance's states too */
     x[0] = NAN;
     fmi2SetReal(c, vx, 4, x);
     if (fmi2DoStep(c, 3 * 0.0167, 0.0167, 1) != fmi2Discard) return 5;

@@ -36,7 +36,7 @@ def _table() -> dict[str, np.ndarray]:
             ok = draw != 3
             rows.append((case, draw, 1, ok, 2.0 * (draw + 1) if ok else 10.0, 5.0, 0.5))
     t = {c: np.zeros(len(rows)) for c in COLUMNS}
-    for i, (case, draw, ctrl, ok, ts, iac, var) in enumerate(rows):
+    for i, (case, draw, ctrl, _ok, ts, iac, var) in enumerate(rows):
         t["case"][i], t["draw"][i], t["controller"][i] = case, draw, ctrl
         t["Ts"][i], t["IAC1"][i], t["IAC2"][i] = ts, iac, 0.0
         t["var1"][i], t["var2"][i] = var, var

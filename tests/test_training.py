@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import os
 import signal
 import subprocess
@@ -24,8 +25,19 @@ def _history(run_dir: Path) -> list[dict[str, str]]:
 
 
 def _train(run_dir: Path, generations: int, *extra: str) -> int:
-    return main(["train", *SMALL, "--generations", str(generations), "--seed", "5",
-                 "--out", str(run_dir), *extra])
+    return main(
+        [
+            "train",
+            *SMALL,
+            "--generations",
+            str(generations),
+            "--seed",
+            "5",
+            "--out",
+            str(run_dir),
+            *extra,
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +54,7 @@ def test_same_seed_same_history(straight, tmp_path) -> None:
     assert _history(tmp_path / "again") == straight
     assert len(straight) == 7  # generation 0 (initial population) to 6
     best = [float(r["best"]) for r in straight]
-    assert all(b2 <= b1 for b1, b2 in zip(best, best[1:], strict=False))
+    assert all(b2 <= b1 for b1, b2 in itertools.pairwise(best))
 
 
 def test_three_plus_resume_three_equals_six(straight, tmp_path) -> None:
@@ -56,8 +68,19 @@ def test_three_plus_resume_three_equals_six(straight, tmp_path) -> None:
 def test_killed_run_resumes(straight, tmp_path) -> None:
     """SIGTERM mid-run leaves a valid checkpoint; resuming completes the same run."""
     run = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "gflqr_cas.cli", "train", *SMALL, "--generations", "6",
-           "--seed", "5", "--out", str(run)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "gflqr_cas.cli",
+        "train",
+        *SMALL,
+        "--generations",
+        "6",
+        "--seed",
+        "5",
+        "--out",
+        str(run),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
@@ -82,7 +105,10 @@ def test_dask_local_cluster_gives_same_history(straight, tmp_path) -> None:
     from distributed import LocalCluster
 
     with LocalCluster(
-        n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
+        n_workers=2,
+        threads_per_worker=1,
+        host="127.0.0.1",
+        dashboard_address=None,
         processes=True,
     ) as cluster:
         assert _train(tmp_path / "dask", 6, "--dask", cluster.scheduler_address) == 0
