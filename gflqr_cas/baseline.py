@@ -34,21 +34,23 @@ Progress = Callable[[int, int], None]
 class BaselineSettings:
     """Optimiser budget and seed.
 
-    ``grid`` points per axis for the initial scan, then CMA-ES with ``popsize``
-    candidates for ``generations`` generations starting at step ``sigma0`` (decades).
-    The budget per case is ``grid**4 + popsize * generations`` closed-loop runs.
+    ``grid`` points per axis for the initial scan, then ``starts`` CMA-ES searches per
+    case from its best distinct grid points, each with ``popsize`` candidates for
+    ``generations`` generations starting at step ``sigma0`` (decades). The budget per
+    case is ``grid**4 + starts * popsize * generations`` closed-loop runs.
     """
 
-    grid: int = 5
+    grid: int = 7
+    starts: int = 8
     popsize: int = 16
-    generations: int = 60
+    generations: int = 100
     sigma0: float = 1.0
     seed: int = 1
 
     @property
     def budget(self) -> int:
         """Closed-loop runs per case."""
-        return self.grid**4 + self.popsize * self.generations
+        return self.grid**4 + self.starts * self.popsize * self.generations
 
 
 @dataclass
@@ -189,45 +191,52 @@ def optimise(
     if progress:
         progress(0, total)
 
-    # 2. CMA-ES per case, all cases' candidates in one engine batch per generation.
+    # 2. CMA-ES from each case's best few grid points (a rugged landscape has several
+    #    basins), every strategy's candidates in one engine batch per generation.
     seeds = (
         np.asarray(case_seeds)
         if case_seeds is not None
         else settings.seed * 1000 + np.arange(n_cases)
     )
+    order = np.argsort(costs, axis=1, kind="stable")
+    owners: list[int] = []
+    strategies = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        strategies = [
-            cma.CMAEvolutionStrategy(
-                best_z[i].tolist(),
-                settings.sigma0,
-                {
-                    "bounds": [lo, hi],
-                    "popsize": settings.popsize,
-                    "seed": int(seeds[i]) + 1,
-                    "verbose": -9,
-                    "tolfun": 1e-9,
-                    "tolx": 1e-6,
-                },
-            )
-            for i in range(n_cases)
-        ]
+        for i in range(n_cases):
+            for k in range(min(settings.starts, g)):
+                owners.append(i)
+                strategies.append(
+                    cma.CMAEvolutionStrategy(
+                        grid[order[i, k]].tolist(),
+                        settings.sigma0,
+                        {
+                            "bounds": [lo, hi],
+                            "popsize": settings.popsize,
+                            "seed": int(seeds[i]) * 16 + k + 1,
+                            "verbose": -9,
+                            "tolfun": 1e-9,
+                            "tolx": 1e-6,
+                        },
+                    )
+                )
         for gen in range(settings.generations):
-            active = [i for i, s in enumerate(strategies) if not s.stop()]
+            active = [j for j, s in enumerate(strategies) if not s.stop()]
             if not active:
                 break
-            asks = {i: np.clip(np.array(strategies[i].ask()), lo, hi) for i in active}
-            z = np.concatenate([asks[i] for i in active])
-            reps = [len(asks[i]) for i in active]
-            idx = np.repeat(active, reps)
+            asks = {j: np.clip(np.array(strategies[j].ask()), lo, hi) for j in active}
+            z = np.concatenate([asks[j] for j in active])
+            reps = [len(asks[j]) for j in active]
+            idx = np.repeat([owners[j] for j in active], reps)
             r = eng.run(x0[idx], xs[idx], 10.0**z, ones)
             pos = 0
-            for i, k in zip(active, reps, strict=True):
+            for j, k in zip(active, reps, strict=True):
                 c = r.cost[pos : pos + k]
-                strategies[i].tell(list(asks[i]), c.tolist())
-                j = int(np.argmin(c))
-                if c[j] < best_j[i]:
-                    best_j[i], best_z[i] = c[j], asks[i][j]
+                strategies[j].tell(list(asks[j]), c.tolist())
+                m = int(np.argmin(c))
+                i = owners[j]
+                if c[m] < best_j[i]:
+                    best_j[i], best_z[i] = c[m], asks[j][m]
                 pos += k
             if progress:
                 progress(gen + 1, total)

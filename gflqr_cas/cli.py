@@ -148,14 +148,16 @@ def _progress_bar(total: int, desc: str) -> Any:
 @click.option(
     "--grid", default=5, show_default=True, help="Grid points per log10 axis for the initial scan."
 )
+@click.option("--starts", default=8, show_default=True, help="CMA-ES searches per case.")
 @click.option("--popsize", default=16, show_default=True, help="CMA-ES population per case.")
-@click.option("--generations", default=60, show_default=True, help="CMA-ES generations per case.")
+@click.option("--generations", default=100, show_default=True, help="CMA-ES generations per case.")
 @click.option("--seed", default=1, show_default=True, help="Optimiser seed.")
 @click.option("--csv", "csv_path", type=click.Path(), help="Write the table as CSV here.")
 @click.option("--no-cache", is_flag=True, help="Recompute even if a cached baseline exists.")
 @model_options
 def baseline(
     grid: int,
+    starts: int,
     popsize: int,
     generations: int,
     seed: int,
@@ -172,7 +174,9 @@ def baseline(
 
     cfg = _config(config_path, urdf, gravity, tau_max)
     system = build_system(cfg)
-    settings = BaselineSettings(grid=grid, popsize=popsize, generations=generations, seed=seed)
+    settings = BaselineSettings(
+        grid=grid, starts=starts, popsize=popsize, generations=generations, seed=seed
+    )
     bar = _progress_bar(settings.generations, "baseline (CMA-ES)")
 
     def progress(done: int, total: int) -> None:
@@ -206,7 +210,7 @@ def baseline(
 @click.option(
     "--baseline-generations",
     type=int,
-    default=60,
+    default=100,
     show_default=True,
     help="CMA-ES generations of the per-case LQR baseline.",
 )
@@ -392,6 +396,38 @@ def report(run_dir: str, rob_dir: str | None, ctrl_path: str | None, out_dir: st
     )
     click.echo(f"markdown = {md}")
     click.echo(f"html = {page}")
+
+
+@cli.command("export-fmu")
+@click.argument("controller", type=click.Path())
+@click.option("-o", "--out", "out_path", required=True, type=click.Path(), help="Output .fmu file.")
+@click.option(
+    "--fmi-version",
+    type=click.Choice(["2", "3"]),
+    default="2",
+    show_default=True,
+    help="FMI version of the co-simulation FMU.",
+)
+@click.option("--plant", is_flag=True, help="Export the arm's dynamics (RK4 inside) instead.")
+def export_fmu(controller: str, out_path: str, fmi_version: str, plant: bool) -> None:
+    """Export the trained controller (or, with --plant, the arm) as an FMU."""
+    from .fmu import export_controller_file
+
+    path = export_controller_file(controller, out_path, fmi_version=int(fmi_version), plant=plant)
+    click.echo(f"fmu = {path}")
+
+
+@cli.command("validate-fmu")
+@click.argument("fmu_path", type=click.Path())
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def validate_fmu(fmu_path: str, as_json: bool) -> None:
+    """fmpy validation plus closed-loop co-simulation on the 88 cases against the toolkit."""
+    from .fmu import check_fmu
+
+    report = check_fmu(fmu_path)
+    _print_values(report.summary(), as_json)
+    if not report.ok:
+        raise click.exceptions.Exit(1)
 
 
 def main(argv: list[str] | None = None) -> int:

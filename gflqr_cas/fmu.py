@@ -37,6 +37,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
 import uuid
 import zipfile
@@ -101,7 +102,8 @@ class FmuError(GflqrError, ValueError):
 def export_dir() -> Path:
     """The C side of the FMUs: ``$GFLQR_CAS_EXPORT_DIR`` or ``export/`` next to the package."""
     env = os.environ.get("GFLQR_CAS_EXPORT_DIR")
-    root = Path(env) if env else Path(__file__).resolve().parent.parent / "export"
+    # export/ ships inside the package (gflqr_cas/export is a symlink to it in git).
+    root = Path(env) if env else Path(__file__).resolve().parent / "export"
     if not (root / "model.h").is_file():
         raise FmuError(
             f"the FMU sources are not at '{root}' (export/model.h missing); set "
@@ -580,11 +582,20 @@ def _generate(functions: Sequence[ca.Function], name: str, out_dir: Path) -> Non
 # --------------------------------------------------------------------------- building
 
 
-def _identifier(path: Path, suffix: str = "") -> str:
+def _identifier(path: Path, given: str | None) -> str:
+    """The model identifier: ``given`` (checked) or the file name made a C identifier."""
+    if given is not None:
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", given):
+            raise FmuError(f"model identifier '{given}' is not a C identifier")
+        return given
     stem = re.sub(r"\W", "_", path.stem) or "GFLQR"
-    if stem[0].isdigit():
-        stem = "_" + stem
-    return stem + suffix
+    return "_" + stem if stem[0].isdigit() else stem
+
+
+def _check_version(fmi_version: int) -> int:
+    if fmi_version not in (2, 3):
+        raise FmuError(f"fmi_version must be 2 or 3, got {fmi_version!r}")
+    return int(fmi_version)
 
 
 def _compile(
@@ -640,8 +651,6 @@ class _Spec:
 
 
 def _build(spec: _Spec, system: System, path: Path, compiler: str | None) -> Path:
-    if spec.version not in (2, 3):
-        raise FmuError(f"fmi_version must be 2 or 3, got {spec.version!r}")
     src = export_dir()
     token = "{" + str(uuid.uuid4()) + "}"
     wrapper = f"fmi{spec.version}Functions.c"
@@ -777,9 +786,13 @@ def _resolve(
     else:
         from .artifacts import check_compatible, save_controller
 
+        if ctrl is not None:
+            raise FmuError(
+                "ctrl is for step Functions: a trained controller has its own parameters"
+            )
         check_compatible(controller, system, "the controller")
         steps = gflqr_steps(system, controller.shape)
-        values = controller.vector if ctrl is None else np.asarray(ctrl, dtype=float).ravel()
+        values = controller.vector
         names = (
             list(ctrl_names)
             if ctrl_names is not None
@@ -852,6 +865,7 @@ def export_fmu(
             model_identifier=model_identifier,
             compiler=compiler,
         )
+    version = _check_version(fmi_version)
     if controller is None:
         raise FmuError("exporting a controller FMU needs a controller")
     steps, values, names, resources = _resolve(controller, system, ctrl, ctrl_names)
@@ -871,8 +885,8 @@ def export_fmu(
     resources["reference.csv"] = reference_csv(steps, values, system)
     spec = _Spec(
         kind="controller",
-        version=int(fmi_version),
-        identifier=model_identifier or _identifier(out),
+        version=version,
+        identifier=_identifier(out, model_identifier),
         layout=layout,
         defines=defines,
         tables={"CTRL_START": values.tolist(), "TAU_MAX_START": list(map(float, system.tau_max))},
@@ -903,6 +917,7 @@ def export_plant_fmu(
     """
     out = Path(path)
     n = system.n
+    version = _check_version(fmi_version)
     if controller is not None:
         steps, values, _names, _res = _resolve(controller, system, ctrl, None)
         csv = reference_csv(steps, values, system)
@@ -911,8 +926,8 @@ def export_plant_fmu(
     layout = plant_layout(n)
     spec = _Spec(
         kind="plant",
-        version=int(fmi_version),
-        identifier=model_identifier or _identifier(out),
+        version=version,
+        identifier=_identifier(out, model_identifier),
         layout=layout,
         defines={"N_JOINTS": n, "PLANT_DT": system.cfg.sim.dt, **layout.defines},
         tables={"P_START": list(system.dyn.nominal_params), "X0_START": [0.0] * (2 * n)},
@@ -940,13 +955,14 @@ def export_controller_file(
 
     ctrl = load_controller(controller_file)
     system = build_system(ctrl.config)
-    from .artifacts import check_compatible
-
-    check_compatible(ctrl, system, f"controller file '{controller_file}'")
     return export_fmu(ctrl, system, path, fmi_version=fmi_version, plant=plant)
 
 
 # --------------------------------------------------------------------------- running
+
+
+#: fmpy changes the working directory while it loads a library: one load at a time.
+_LOAD_LOCK = threading.Lock()
 
 
 class FmuSlave:
@@ -990,7 +1006,8 @@ class FmuSlave:
             from fmpy import fmi2
 
             self._fmi: Any = fmi2
-            self.fmu: Any = fmi2.FMU2Slave(**kw)
+            with _LOAD_LOCK:
+                self.fmu: Any = fmi2.FMU2Slave(**kw)
             cb = fmi2.fmi2CallbackFunctions()
             cb.logger = fmi2.fmi2CallbackLoggerTYPE(self._log2)
             cb.allocateMemory = fmi2.fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
@@ -1000,7 +1017,8 @@ class FmuSlave:
             from fmpy import fmi3
 
             self._fmi = fmi3
-            self.fmu = fmi3.FMU3Slave(**kw)
+            with _LOAD_LOCK:
+                self.fmu = fmi3.FMU3Slave(**kw)
             self._log3_cb = fmi3.fmi3LogMessageCallback(self._log3)
         self._flags = [ctypes.c_bool() for _ in range(3)]
         self._last = ctypes.c_double()
@@ -1244,36 +1262,37 @@ def cosimulate(
     tau = np.ctypeslib.as_array(taubuf)
     xs = np.asarray(xstar, dtype=float)
     pp = np.ascontiguousarray(np.ones(2 * n) if plant_params is None else plant_params, float)
-    controller.instantiate()
-    values = {f"theta{i + 1}_ref": float(xs[i]) for i in range(n)}
-    values.update(start or {})
-    _setup(controller, values)
-    fmu_plant = isinstance(plant, FmuSlave)
-    if isinstance(plant, FmuSlave):
-        p_tau = plant.refs([f"tau{i + 1}" for i in range(n)])
-        p_x = plant.refs(names_x)
-        plant.instantiate()
-        values = {f"{nm}_0": float(v) for nm, v in zip(names_x, x0, strict=True)}
-        values.update({f"mass_scale{i + 1}": float(pp[i]) for i in range(n)})
-        values.update({f"length_scale{i + 1}": float(pp[n + i]) for i in range(n)})
-        _setup(plant, values)
-        _ok(plant, plant.get_buffer(p_x, xbuf), "get the plant state")
-        rk4 = None
-    else:
-        x[:] = x0
-        # CasADi's buffer interface evaluates system.rk4 without per-call conversions
-        # (about 1.5 us instead of 100 us); arguments are read from these arrays in place.
-        rk4_buf, rk4 = plant.rk4.buffer()
-        x_next = np.zeros(2 * n)
-        for i, a in enumerate((x, tau, pp)):
-            # The binding takes (i, memoryview) and derives the size; its stubs say otherwise.
-            rk4_buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
-        rk4_buf.set_res(0, memoryview(x_next))  # type: ignore[call-arg, arg-type]
-    states = [x.copy()]
-    torques: list[np.ndarray] = []
-    status = Status.TIMEOUT
-    t = 0.0
+    fmu_plant = plant if isinstance(plant, FmuSlave) else None
+    # Freed in `finally` whatever happens, so no instance outlives a failed run.
     try:
+        controller.instantiate()
+        values = {f"theta{i + 1}_ref": float(xs[i]) for i in range(n)}
+        values.update(start or {})
+        _setup(controller, values)
+        if fmu_plant is not None:
+            p_tau = fmu_plant.refs([f"tau{i + 1}" for i in range(n)])
+            p_x = fmu_plant.refs(names_x)
+            fmu_plant.instantiate()
+            values = {f"{nm}_0": float(v) for nm, v in zip(names_x, x0, strict=True)}
+            values.update({f"mass_scale{i + 1}": float(pp[i]) for i in range(n)})
+            values.update({f"length_scale{i + 1}": float(pp[n + i]) for i in range(n)})
+            _setup(fmu_plant, values)
+            _ok(fmu_plant, fmu_plant.get_buffer(p_x, xbuf), "get the plant state")
+        else:
+            assert isinstance(plant, System)
+            x[:] = x0
+            # CasADi's buffer interface evaluates system.rk4 without per-call conversions
+            # (about 1.5 us instead of 100 us); arguments are read from these arrays in place.
+            rk4_buf, rk4 = plant.rk4.buffer()
+            x_next = np.zeros(2 * n)
+            for i, a in enumerate((x, tau, pp)):
+                # The binding takes (i, memoryview) and derives the size; its stubs differ.
+                rk4_buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
+            rk4_buf.set_res(0, memoryview(x_next))  # type: ignore[call-arg, arg-type]
+        states = [x.copy()]
+        torques: list[np.ndarray] = []
+        status = Status.TIMEOUT
+        t = 0.0
         for k in range(sim.max_steps + 1):
             if not np.all(np.isfinite(x)):
                 status = Status.NONFINITE
@@ -1285,33 +1304,29 @@ def cosimulate(
                 break
             _ok(controller, controller.set_buffer(c_x, xbuf), "set the measured state")
             s = controller.do_step(t, dt)
-            if s == 2:
+            if s == 2:  # Discard: the law failed (or a non-finite input)
                 status = Status.CARE_FAILED
                 break
             _ok(controller, s, "controller doStep")
             _ok(controller, controller.get_buffer(c_tau, taubuf), "get the torque")
-            if isinstance(plant, FmuSlave):
-                _ok(plant, plant.set_buffer(p_tau, taubuf), "set the torque")
-                s = plant.do_step(t, dt)
-                torques.append(tau.copy())
-                if s == 2:  # the plant refuses a non-finite state
+            torques.append(tau.copy())
+            if fmu_plant is not None:
+                _ok(fmu_plant, fmu_plant.set_buffer(p_tau, taubuf), "set the torque")
+                s = fmu_plant.do_step(t, dt)
+                if s == 2:  # the plant refuses a non-finite state: the engine's NONFINITE
                     x[:] = np.nan
-                    states.append(x.copy())
-                    status = Status.NONFINITE
-                    break
-                _ok(plant, s, "plant doStep")
-                _ok(plant, plant.get_buffer(p_x, xbuf), "get the plant state")
+                else:
+                    _ok(fmu_plant, s, "plant doStep")
+                    _ok(fmu_plant, fmu_plant.get_buffer(p_x, xbuf), "get the plant state")
             else:
-                assert rk4 is not None
                 rk4()
                 x[:] = x_next
-                torques.append(tau.copy())
             states.append(x.copy())
             t += dt
     finally:
         controller.free_instance()
-        if fmu_plant and isinstance(plant, FmuSlave):
-            plant.free_instance()
+        if fmu_plant is not None:
+            fmu_plant.free_instance()
     tq = np.array(torques) if torques else np.zeros((0, n))
     return CoSimRun(status, len(torques), np.array(states), tq)
 
@@ -1396,7 +1411,8 @@ def library_dependencies(library: Path) -> list[str]:
     return [line.split()[0] for line in proc.stdout.splitlines() if line.strip()]
 
 
-def _forbidden_paths() -> list[str]:
+def _build_machine_paths() -> list[str]:
+    """Directories of this machine a build could leak: temp, home, cwd, the sources, fmpy."""
     import fmpy
 
     paths = {
@@ -1409,18 +1425,27 @@ def _forbidden_paths() -> list[str]:
     return sorted(p for p in paths if p not in ("/", ""))
 
 
+#: The temporary build directory's name (``tempfile`` prefix of :func:`_build`).
+_BUILD_DIR = re.compile(rb"/[^\s\"'<>]*gflqr-fmu-[^\s\"'<>/]*")
+
+
 def archive_paths(path: Path) -> list[str]:
-    """Problems: archive members that contain an absolute build-machine path."""
+    """Problems: archive members that contain an absolute build-machine path.
+
+    What the build made (``modelDescription.xml``, ``sources/``, ``binaries/``) must
+    not name any directory of this machine; ``resources/`` holds the user's own data
+    (a controller file may record the URDF path it was trained with), so there only
+    the temporary build directory counts.
+    """
     problems = []
-    needles = [p.encode() for p in _forbidden_paths()]
+    needles = [p.encode() for p in _build_machine_paths()]
     with zipfile.ZipFile(path) as zf:
         for info in zf.infolist():
             data = zf.read(info)
-            for needle in needles:
-                if needle in data:
-                    problems.append(
-                        f"{info.filename} contains the absolute path '{needle.decode()}'"
-                    )
+            found = [m.decode(errors="replace") for m in _BUILD_DIR.findall(data)]
+            if not info.filename.startswith("resources/"):
+                found += [n.decode() for n in needles if n in data]
+            problems += [f"{info.filename} contains the absolute path '{p}'" for p in found]
     return problems
 
 

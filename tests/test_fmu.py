@@ -6,6 +6,7 @@ import ctypes
 import math
 import shutil
 import subprocess
+import tempfile
 import threading
 import zipfile
 from pathlib import Path
@@ -208,6 +209,20 @@ def test_no_absolute_build_paths_in_the_archive(built: Built, kind: str) -> None
                 # The build ran in a temporary gflqr-fmu-* directory: no trace of it.
                 assert b"gflqr-fmu-" not in data, name
                 assert b"/tmp/" not in data, name
+
+
+def test_the_path_check_finds_a_leaked_build_directory(built: Built, tmp_path: Path) -> None:
+    leaky = tmp_path / "leaky.fmu"
+    with zipfile.ZipFile(built.get("lqr", 2)) as src, zipfile.ZipFile(leaky, "w") as dst:
+        for name in src.namelist():
+            data = src.read(name)
+            if name == "sources/law.c":
+                data += b"\n/* built in /tmp/gflqr-fmu-abc123/sources */\n"
+            dst.writestr(name, data)
+    assert fmu.archive_paths(leaky) == [
+        "sources/law.c contains the absolute path '/tmp/gflqr-fmu-abc123'",
+        f"sources/law.c contains the absolute path '{tempfile.gettempdir()}'",
+    ]
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -820,7 +835,24 @@ def test_export_refuses_what_it_cannot_do(built: Built, system: System, tmp_path
     no_u = StepFunctions("odd", steps.first, steps.rest, steps.n_ctrl, steps.n_mem, ("a", "b"))
     with pytest.raises(fmu.FmuError, match="does not expose its unsaturated torque"):
         fmu.export_fmu(no_u, system, tmp_path / "a.fmu", ctrl=K[0])
+    with pytest.raises(fmu.FmuError, match="has its own parameters"):
+        fmu.export_fmu(built.gf, system, tmp_path / "a.fmu", ctrl=built.gf.vector)
+    with pytest.raises(fmu.FmuError, match="'9lives' is not a C identifier"):
+        fmu.export_fmu(steps, system, tmp_path / "a.fmu", ctrl=K[0], model_identifier="9lives")
     assert not list(tmp_path.iterdir())
+
+
+def test_without_saturation_there_are_no_limit_parameters(lqr: Any, tmp_path: Path) -> None:
+    free = build_system(Config(plant=PlantConfig(saturate=False)))
+    steps, K = static_gain_steps(free), lqr[1]
+    path = fmu.export_fmu(steps, free, tmp_path / "Free.fmu", 3, ctrl=K[66])
+    names = {v.name for v in fmpy.read_model_description(str(path)).modelVariables}
+    assert "tau1_max" not in names and "tau1" in names
+    report = fmu.check_fmu(path, free, steps, ctrl=K[66], cases=SUBSET[:4])
+    assert report.ok, report.problems
+    # The reference case asks for more than 400 N.m at first: unsaturated here.
+    cols, data = fmu._read_reference(zipfile.ZipFile(path).read("resources/reference.csv").decode())
+    assert np.nanmax(np.abs(data[:, cols.index("tau1")])) > 400.0
 
 
 def test_export_of_a_controller_file(built: Built, tmp_path: Path) -> None:
