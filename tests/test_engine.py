@@ -109,3 +109,52 @@ def test_bad_batch_shapes_are_refused(lqr_setup) -> None:
     _cases, x0, xs, K, _steps, eng = lqr_setup
     with pytest.raises(ValueError, match=r"ctrl must have shape \(88, 8\)"):
         eng.run(x0, xs, K[:, :3], np.ones(4))
+
+
+def _settling_tree(system):
+    """A tree with constant-ish Q (as GA seeds are) whose runs settle: mixed step counts."""
+    from gflqr_cas.baseline import Baseline
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.training import seed_chromosomes
+
+    shape = TreeShape()
+    fake = Baseline(
+        log10_q=np.tile([2.0, 2.0, 0.0, 0.0], (4, 1)),
+        cost=np.ones(4),
+        ts=np.ones(4),
+        iac=np.ones((4, 2)),
+        success=np.ones(4, bool),
+        labels=["a"] * 4,
+        settings=None,  # type: ignore[arg-type]
+        key="",
+    )
+    from gflqr_cas.fuzzy import decode
+
+    genes = seed_chromosomes(shape, fake, 1)[0]
+    genes[:18] = np.arange(18) % 3  # bids vary with the errors: Q changes along a run
+    return shape, decode(shape, genes).to_vector()
+
+
+@pytest.mark.parametrize("tree", ["settling", "random"])
+@pytest.mark.parametrize("perturbed", [False, True], ids=["nominal", "perturbed"])
+def test_gflqr_matches_reference_loop(system, tree, perturbed) -> None:
+    from gflqr_cas.controller import gflqr_steps
+    from gflqr_cas.fuzzy import TreeShape, decode, random_genes
+
+    if tree == "settling":
+        shape, vec = _settling_tree(system)
+        idx = np.arange(88)
+    else:
+        shape = TreeShape()
+        vec = decode(shape, random_genes(shape, np.random.default_rng(4))).to_vector()
+        idx = np.arange(0, 88, 11)  # long (599-step) runs: a sample keeps the test quick
+    steps = gflqr_steps(system, shape)
+    eng = Engine(steps, system.cfg.sim, system.tau_max)
+    x0, xs = case_arrays(training_cases())
+    x0, xs = x0[idx], xs[idx]
+    ctrl = np.tile(vec, (len(idx), 1))
+    plant = parameter_draws(len(idx), 0.10, seed=9) if perturbed else np.ones((len(idx), 4))
+    _assert_same_as_reference(system, steps, eng, x0, xs, ctrl, plant)
+    if tree == "settling":
+        batch = eng.run(x0, xs, ctrl, plant)
+        assert batch.success.mean() > 0.5 and len(np.unique(batch.steps)) > 10
