@@ -43,7 +43,7 @@ class BaselineSettings:
     grid: int = 7
     starts: int = 8
     popsize: int = 16
-    generations: int = 100
+    generations: int = 150
     sigma0: float = 1.0
     seed: int = 1
 
@@ -201,29 +201,37 @@ def optimise(
     order = np.argsort(costs, axis=1, kind="stable")
     owners: list[int] = []
     strategies = []
+    # A converged search restarts from the case's next-best grid point, so the whole
+    # budget goes into exploring basins rather than idling.
+    next_start = np.full(n_cases, min(settings.starts, g))
+
+    def new_strategy(i: int, k: int) -> Any:
+        return cma.CMAEvolutionStrategy(
+            grid[order[i, k % g]].tolist(),
+            settings.sigma0,
+            {
+                "bounds": [lo, hi],
+                "popsize": settings.popsize,
+                "seed": int(seeds[i]) * 1000 + k + 1,
+                "verbose": -9,
+                "tolfun": 1e-9,
+                "tolx": 1e-6,
+            },
+        )
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for i in range(n_cases):
             for k in range(min(settings.starts, g)):
                 owners.append(i)
-                strategies.append(
-                    cma.CMAEvolutionStrategy(
-                        grid[order[i, k]].tolist(),
-                        settings.sigma0,
-                        {
-                            "bounds": [lo, hi],
-                            "popsize": settings.popsize,
-                            "seed": int(seeds[i]) * 16 + k + 1,
-                            "verbose": -9,
-                            "tolfun": 1e-9,
-                            "tolx": 1e-6,
-                        },
-                    )
-                )
+                strategies.append(new_strategy(i, k))
         for gen in range(settings.generations):
-            active = [j for j, s in enumerate(strategies) if not s.stop()]
-            if not active:
-                break
+            for j, strat in enumerate(strategies):
+                if strat.stop():
+                    i = owners[j]
+                    strategies[j] = new_strategy(i, int(next_start[i]))
+                    next_start[i] += 1
+            active = list(range(len(strategies)))
             asks = {j: np.clip(np.array(strategies[j].ask()), lo, hi) for j in active}
             z = np.concatenate([asks[j] for j in active])
             reps = [len(asks[j]) for j in active]

@@ -150,7 +150,7 @@ def _progress_bar(total: int, desc: str) -> Any:
 )
 @click.option("--starts", default=8, show_default=True, help="CMA-ES searches per case.")
 @click.option("--popsize", default=16, show_default=True, help="CMA-ES population per case.")
-@click.option("--generations", default=100, show_default=True, help="CMA-ES generations per case.")
+@click.option("--generations", default=150, show_default=True, help="CMA-ES generations per case.")
 @click.option("--seed", default=1, show_default=True, help="Optimiser seed.")
 @click.option("--csv", "csv_path", type=click.Path(), help="Write the table as CSV here.")
 @click.option("--no-cache", is_flag=True, help="Recompute even if a cached baseline exists.")
@@ -210,9 +210,8 @@ def baseline(
 @click.option(
     "--baseline-generations",
     type=int,
-    default=100,
-    show_default=True,
-    help="CMA-ES generations of the per-case LQR baseline.",
+    default=None,
+    help="CMA-ES generations of the per-case LQR baseline (default: the baseline's own).",
 )
 @model_options
 def train(
@@ -225,7 +224,7 @@ def train(
     resume_dir: str | None,
     dask_address: str | None,
     n_cases: int | None,
-    baseline_generations: int,
+    baseline_generations: int | None,
     config_path: str | None,
     urdf: str | None,
     gravity: str | None,

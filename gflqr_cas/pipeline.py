@@ -104,7 +104,7 @@ def run_train_command(
     resume_dir: str | None,
     dask_address: str | None,
     n_cases: int | None,
-    baseline_generations: int,
+    baseline_generations: int | None,
     cfg: Config,
     config_path: str | None,
     echo: Callable[[str], None],
@@ -157,7 +157,9 @@ def run_train_command(
     )
     echo(f"run directory = {run_dir}")
 
-    bsettings = replace(BaselineSettings(), generations=baseline_generations)
+    bsettings = BaselineSettings()
+    if baseline_generations is not None:
+        bsettings = replace(bsettings, generations=baseline_generations)
     bar = progress_bar(bsettings.generations, "baseline: optimal LQR per case")
 
     def bprog(done: int, total: int) -> None:
