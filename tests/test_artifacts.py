@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import fixed_genes
 
 from gflqr_cas.artifacts import (
     SCHEMA_VERSION,
@@ -26,22 +27,12 @@ from gflqr_cas.fuzzy import TreeShape
 SHAPE = TreeShape()
 
 
-def _fixed_genes(shape: TreeShape, seed: int = 12345) -> np.ndarray:
-    """A varied, deterministic chromosome (C-library LCG, independent of numpy's RNG)."""
-    x = seed
-    genes = []
-    for card in shape.gene_cardinality:
-        x = (1103515245 * x + 12345) % 2**31
-        genes.append((x >> 16) % int(card))
-    return np.array(genes, dtype=np.int64)
-
-
 @pytest.fixture(scope="module")
 def ctrl(system: System) -> TrainedController:
     return make_controller(
         system,
         SHAPE,
-        _fixed_genes(SHAPE),
+        fixed_genes(SHAPE),
         training={"generation": 7, "score": 0.93, "settings": {"islands": 4, "seed": 1}},
     )
 

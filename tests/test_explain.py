@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import fixed_genes
 
 from gflqr_cas.artifacts import TrainedController, make_controller
 from gflqr_cas.config import Config
@@ -40,20 +41,10 @@ UPDATE_GOLDEN = os.environ.get("GFLQR_UPDATE_GOLDEN", "") not in ("", "0")
 SHAPE = TreeShape()
 
 
-def _fixed_genes(shape: TreeShape, seed: int = 12345) -> np.ndarray:
-    """A varied, deterministic chromosome (C-library LCG, independent of numpy's RNG)."""
-    x = seed
-    genes = []
-    for card in shape.gene_cardinality:
-        x = (1103515245 * x + 12345) % 2**31
-        genes.append((x >> 16) % int(card))
-    return np.array(genes, dtype=np.int64)
-
-
 def _golden_controller() -> TrainedController:
     # Built by hand (not make_controller) so the golden text does not change when
     # someone touches the URDF file: the model record is fixed here.
-    genes = _fixed_genes(SHAPE)
+    genes = fixed_genes(SHAPE)
     return TrainedController(
         shape=SHAPE,
         genes=genes,
@@ -87,7 +78,7 @@ def _trace_genes(shape: TreeShape) -> np.ndarray:
     controller's two-step warm Riccati solve refuses large per-step Q changes, so a
     random tree would stop at step 1.)
     """
-    g = _fixed_genes(shape, seed=1)
+    g = fixed_genes(shape, seed=1)
     sl = shape.param_slices
     n = shape.q_mfs
     g[sl["q"]] = np.array([i for _ in range(shape.n_q) for i in range(n) for _j in range(n)])

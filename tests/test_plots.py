@@ -13,22 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import fixed_genes
 
 from gflqr_cas import plots
 from gflqr_cas.fuzzy import TreeShape, decode, tree_outputs_numpy
 from gflqr_cas.rollout import RolloutResult, Status
 
 SHAPE = TreeShape()
-
-
-def _fixed_genes(shape: TreeShape, seed: int = 12345) -> np.ndarray:
-    """A varied, deterministic chromosome (C-library LCG, independent of numpy's RNG)."""
-    x = seed
-    genes = []
-    for card in shape.gene_cardinality:
-        x = (1103515245 * x + 12345) % 2**31
-        genes.append((x >> 16) % int(card))
-    return np.array(genes, dtype=np.int64)
 
 
 def _png_size(path: Path) -> tuple[int, int]:
@@ -79,13 +70,13 @@ def _run(rng: np.random.Generator, steps: int, status: Status = Status.SETTLED) 
 
 
 def test_plot_surfaces_writes_a_png(tmp_path: Path) -> None:
-    out = plots.plot_surfaces(SHAPE, decode(SHAPE, _fixed_genes(SHAPE)), tmp_path / "s.png")
+    out = plots.plot_surfaces(SHAPE, decode(SHAPE, fixed_genes(SHAPE)), tmp_path / "s.png")
     _assert_sensible_png(out, min_px=1000)
 
 
 def test_plot_surfaces_other_shape_and_constant_q(tmp_path: Path) -> None:
     shape = TreeShape(bid_mfs=5, q_mfs=4, q_levels=5)
-    genes = _fixed_genes(shape)
+    genes = fixed_genes(shape)
     b = shape.param_slices["bounds"]
     genes[b.start : b.start + 2] = 40  # q1 constant: lo == hi
     out = plots.plot_surfaces(shape, decode(shape, genes), tmp_path / "s.png")
@@ -93,7 +84,7 @@ def test_plot_surfaces_other_shape_and_constant_q(tmp_path: Path) -> None:
 
 
 def test_bid_surfaces_are_the_trees_bids() -> None:
-    params = decode(SHAPE, _fixed_genes(SHAPE))
+    params = decode(SHAPE, fixed_genes(SHAPE))
     for i in range(2):
         x, y, z = plots.fis_surface(SHAPE, params, f"bid{i + 1}", points=41)
         xx, yy = np.meshgrid(x, y)
@@ -106,7 +97,7 @@ def test_bid_surfaces_are_the_trees_bids() -> None:
 
 
 def test_q_surfaces_are_the_trees_log10_q(rng: np.random.Generator) -> None:
-    params = decode(SHAPE, _fixed_genes(SHAPE))
+    params = decode(SHAPE, fixed_genes(SHAPE))
     # Bids the tree actually produces, then the surface evaluated at them.
     e = rng.uniform(-4, 4, (200, 2))
     edot = rng.uniform(-4, 4, (200, 2))
@@ -123,7 +114,7 @@ def test_q_surfaces_are_the_trees_log10_q(rng: np.random.Generator) -> None:
 
 
 def test_fis_surface_refuses_unknown_systems() -> None:
-    params = decode(SHAPE, _fixed_genes(SHAPE))
+    params = decode(SHAPE, fixed_genes(SHAPE))
     for name in ("bid3", "q5", "s1"):
         with pytest.raises(ValueError, match="system"):
             plots.fis_surface(SHAPE, params, name)
