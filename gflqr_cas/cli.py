@@ -429,6 +429,29 @@ def validate_fmu(fmu_path: str, as_json: bool) -> None:
         raise click.exceptions.Exit(1)
 
 
+@cli.command()
+@click.argument("controller", type=click.Path())
+@click.option(
+    "-o", "--out", "out_path", required=True, type=click.Path(), help="Output controller."
+)
+@click.option("--sweeps", default=3, show_default=True, help="Passes over all genes (at most).")
+@click.option("--seed", default=0, show_default=True, help="Seed of the gene order.")
+def polish(controller: str, out_path: str, sweeps: int, seed: int) -> None:
+    """Greedy local search on a trained controller's genes (a memetic polish)."""
+    from pathlib import Path
+
+    from .pipeline import polish_command
+
+    polish_command(
+        Path(controller),
+        Path(out_path),
+        sweeps=sweeps,
+        seed=seed,
+        echo=click.echo,
+        progress_bar=_progress_bar,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``gflqr-cas`` console script."""
     from .errors import GflqrError

@@ -248,3 +248,54 @@ def run_train_command(
         echo(f"resume with: gflqr-cas train --resume {run_dir}")
         raise SystemExit(130)
     return run_dir
+
+
+def polish_command(
+    controller_path: Path,
+    out_path: Path,
+    *,
+    sweeps: int,
+    seed: int,
+    echo: Callable[[str], None],
+    progress_bar: Callable[[int, str], Any],
+) -> Path:
+    """``gflqr-cas polish``: local search from a trained controller, saved as a new file."""
+    from .artifacts import load_controller
+    from .training import Evaluator, local_search
+
+    ctrl = load_controller(controller_path)
+    system = build_system(ctrl.config)
+    n_cases = ctrl.training.get("n_cases")
+    cases = training_cases(ctrl.config.cases)
+    if isinstance(n_cases, int) and n_cases < len(cases):
+        cases = cases[:n_cases]
+    base = compute_baseline(system, cases)
+    evaluator = Evaluator(system, ctrl.shape, cases, base)
+    bar = progress_bar(sweeps * ctrl.shape.n_genes, "polish (genes tried)")
+
+    def progress(done: int, total: int, score: float) -> None:
+        bar.total = total
+        bar.n = done
+        bar.set_postfix(score=f"{score:.4f}", refresh=False)
+        bar.refresh()
+
+    t0 = time.monotonic()
+    genes, score, history = local_search(
+        ctrl.shape, evaluator, ctrl.genes, sweeps=sweeps, seed=seed, progress=progress
+    )
+    bar.close()
+    ratios = evaluator.ratios(genes)[0]
+    training = dict(ctrl.training)
+    training["polish"] = {
+        "from": str(controller_path),
+        "sweeps": len(history) - 1,
+        "seed": seed,
+        "scores": history,
+        "seconds": round(time.monotonic() - t0, 1),
+    }
+    training["score"] = score
+    save_controller(make_controller(system, ctrl.shape, genes, training=training), out_path)
+    echo(f"score = {history[0]:.4f} -> {score:.4f} after {len(history) - 1} sweeps")
+    echo(f"cases below 1 = {int(np.sum(ratios < 1))}/{len(cases)}")
+    echo(f"controller = {out_path}")
+    return out_path

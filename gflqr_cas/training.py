@@ -565,3 +565,54 @@ def run_training(
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return TrainOutcome(run_dir, state, interrupted, time.monotonic() - t0)
+
+
+def _alternatives(value: int, card: int, is_bound: bool) -> list[int]:
+    """Values a local search tries for one gene: every level, or nearby grid points."""
+    if not is_bound:
+        return [v for v in range(card) if v != value]
+    steps = (-10, -5, -2, -1, 1, 2, 5, 10)
+    return sorted({min(max(value + s, 0), card - 1) for s in steps} - {value})
+
+
+def local_search(
+    shape: TreeShape,
+    evaluate: Callable[[np.ndarray], np.ndarray],
+    genes: np.ndarray,
+    *,
+    sweeps: int = 3,
+    seed: int = 0,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> tuple[np.ndarray, float, list[float]]:
+    """Greedy coordinate descent on a chromosome (a memetic polish of the GA's best).
+
+    Each sweep visits every gene in a seeded random order, evaluates all of its
+    alternative values in one batch (every level of a consequent gene, nearby grid
+    points of a bound gene) and keeps the best if it lowers the score. Stops early
+    when a sweep improves nothing. Returns the chromosome, its score and the score
+    after each sweep.
+    """
+    rng = np.random.default_rng(seed)
+    card = shape.gene_cardinality
+    bound_start = shape.param_slices["bounds"].start
+    best = np.array(genes, dtype=np.int64).copy()
+    best_score = float(evaluate(best[None, :])[0])
+    history = [best_score]
+    for sweep in range(sweeps):
+        improved = False
+        for pos, k in enumerate(rng.permutation(len(best))):
+            alts = _alternatives(int(best[k]), int(card[k]), k >= bound_start)
+            if not alts:
+                continue
+            cands = np.repeat(best[None, :], len(alts), axis=0)
+            cands[:, k] = alts
+            scores = evaluate(cands)
+            j = int(np.argmin(scores))
+            if scores[j] < best_score - 1e-12:
+                best, best_score, improved = cands[j].copy(), float(scores[j]), True
+            if progress:
+                progress(sweep * len(best) + pos + 1, sweeps * len(best), best_score)
+        history.append(best_score)
+        if not improved:
+            break
+    return best, best_score, history

@@ -41,12 +41,17 @@ def _train(run_dir: Path, generations: int, *extra: str) -> int:
 
 
 @pytest.fixture(scope="module")
-def straight(tmp_path_factory) -> list[dict[str, str]]:
+def straight_run(tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("straight")
     assert _train(run, 6) == 0
     assert (run / "best_controller.json").is_file()
     assert (run / "summary.json").is_file()
-    return _history(run)
+    return run
+
+
+@pytest.fixture(scope="module")
+def straight(straight_run) -> list[dict[str, str]]:
+    return _history(straight_run)
 
 
 def test_same_seed_same_history(straight, tmp_path) -> None:
@@ -132,3 +137,42 @@ def test_quick_preset_is_the_default() -> None:
     assert (paper.pop_size, paper.islands, paper.generations) == (112, 4, 1500)
     assert resolve_settings("paper", {"generations": 10}, None).generations == 10
     assert np.isfinite(PRESETS["quick"].generations)
+
+
+def test_local_search_finds_a_separable_optimum() -> None:
+    """On a separable score the greedy sweep reaches the optimum of every gene."""
+    from gflqr_cas.fuzzy import TreeShape, random_genes
+    from gflqr_cas.training import local_search
+
+    shape = TreeShape()
+    target = random_genes(shape, np.random.default_rng(1))
+    start = random_genes(shape, np.random.default_rng(2))
+    bounds = shape.param_slices["bounds"]
+
+    def score(genes: np.ndarray) -> np.ndarray:
+        d = np.abs(np.atleast_2d(genes) - target).astype(float)
+        return d.sum(axis=1)
+
+    genes, best, history = local_search(shape, score, start, sweeps=10)
+    assert np.array_equal(genes[: bounds.start], target[: bounds.start])
+    assert best <= history[0] and all(b <= a for a, b in itertools.pairwise(history))
+    assert best == score(genes)[0]
+    again, _, _ = local_search(shape, score, start, sweeps=10)
+    assert np.array_equal(again, genes)
+
+
+def test_polish_command_never_makes_a_controller_worse(straight_run, tmp_path, capsys) -> None:
+    import json
+
+    out = tmp_path / "polished.json"
+    assert (
+        main(
+            ["polish", str(straight_run / "best_controller.json"), "-o", str(out), "--sweeps", "1"]
+        )
+        == 0
+    )
+    text = capsys.readouterr().out
+    before, after = (float(v) for v in text.split("score = ")[1].split(" after")[0].split(" -> "))
+    assert after <= before
+    data = json.loads(out.read_text())
+    assert data["training"]["polish"]["scores"][0] == pytest.approx(before, abs=1e-4)
