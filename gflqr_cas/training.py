@@ -11,8 +11,13 @@ everything else adapts itself while the run goes:
   pressure while the island is diverse, less when it converges);
 - **elitism**, the elite fraction, grows while the island improves and shrinks when
   it stagnates;
-- **migration**, ring-wise (best to the neighbour, replacing its worst), comes more
-  often when the islands stagnate and less often while they improve.
+- **migration**, ring-wise (best to the neighbour, replacing its worst), comes less
+  often when the islands have become alike (so they can diverge again) and more
+  often while they differ;
+- **restarts**: an island whose best has not improved for ``patience`` generations
+  keeps its best and refills the rest with heavily mutated copies of it and fresh
+  random chromosomes, with raised mutation rates (self-adaptation alone lets rates
+  collapse once an island converges).
 
 Selection and variation operators are DEAP's (``tools.selTournament``,
 ``cxUniform``, ``cxTwoPoint``, ``mutUniformInt``). DEAP draws from Python's
@@ -92,6 +97,8 @@ class IslandState:
     tournament: int = 3
     elite_frac: float = 0.1
     best_history: list[float] = field(default_factory=list)
+    stagnant: int = 0  # generations since the island's best last improved by > 1e-5
+    stagnant_ref: float = float("inf")  # the best score at that improvement
 
 
 @dataclass
@@ -200,6 +207,9 @@ class GeneticAlgorithm:
         self.blocks = _blocks(shape)
         self.seeds = seeds
         self.tau = 1.0 / np.sqrt(2.0 * self.n_genes)
+        # Floor of the per-gene mutation rate: about one gene per child.
+        self.rate_min = 1.0 / self.n_genes
+        self.patience = 25
 
     # -- setup -----------------------------------------------------------------------
     def initial_state(self) -> GAState:
@@ -213,7 +223,7 @@ class GeneticAlgorithm:
             k = min(len(self.seeds), len(genes))
             genes[:k] = self.seeds[:k]
         scores = self.evaluate(genes)
-        rates = np.exp(rng.uniform(np.log(0.5 / self.n_genes), np.log(0.05), len(genes)))
+        rates = np.exp(rng.uniform(np.log(self.rate_min), np.log(0.05), len(genes)))
         islands = []
         for i in range(s.islands):
             sl = slice(i * s.pop_size, (i + 1) * s.pop_size)
@@ -275,7 +285,7 @@ class GeneticAlgorithm:
                     rate = float(isl.rates[parent.index]) * float(
                         np.exp(self.tau * random.gauss(0.0, 1.0))
                     )
-                    rate = min(max(rate, 0.2 / self.n_genes), 0.3)
+                    rate = min(max(rate, self.rate_min), 0.3)
                     tools.mutUniformInt(child, [0] * self.n_genes, (self.card - 1).tolist(), rate)
                     children.append(list(child))
                     rates.append(rate)
@@ -313,6 +323,25 @@ class GeneticAlgorithm:
             isl.rates = np.concatenate([isl.rates[elite], rates])
             self._adapt_island(isl)
         state.evaluations += len(all_genes)
+        restarted = [isl for isl in state.islands if isl.stagnant >= self.patience]
+        if restarted:
+            fresh = np.concatenate([self._restart_genes(isl, rng) for isl in restarted])
+            fresh_scores = self.evaluate(fresh)
+            state.evaluations += len(fresh)
+            pos = 0
+            for isl in restarted:
+                n = len(isl.genes) - 1
+                keep = int(np.argmin(isl.scores))
+                isl.genes = np.concatenate([isl.genes[keep : keep + 1], fresh[pos : pos + n]])
+                isl.scores = np.concatenate(
+                    [isl.scores[keep : keep + 1], fresh_scores[pos : pos + n]]
+                )
+                isl.rates = np.concatenate(
+                    [isl.rates[keep : keep + 1], np.exp(rng.uniform(np.log(0.01), np.log(0.1), n))]
+                )
+                isl.stagnant = 0
+                isl.tournament = 2
+                pos += n
         state.generation += 1
         state.since_migration += 1
         if len(state.islands) > 1 and state.since_migration >= state.migration_interval:
@@ -327,6 +356,21 @@ class GeneticAlgorithm:
             state.best_genes = isl.genes[j].copy()
         self._record(state)
         return state
+
+    def _restart_genes(self, isl: IslandState, rng: np.random.Generator) -> np.ndarray:
+        """Refill for a stagnant island: mutated copies of its best, a quarter random."""
+        n = len(isl.genes) - 1
+        best = isl.genes[int(np.argmin(isl.scores))]
+        out = np.repeat(best[None, :], n, axis=0)
+        n_random = max(1, n // 4)
+        for i in range(n):
+            if i < n_random:
+                out[i] = random_genes(self.shape, rng)
+                continue
+            rate = float(np.exp(rng.uniform(np.log(0.02), np.log(0.15))))
+            mask = rng.random(self.n_genes) < rate
+            out[i, mask] = rng.integers(0, self.card[mask])
+        return out
 
     # -- adaptation ------------------------------------------------------------------
     @staticmethod
@@ -351,6 +395,11 @@ class GeneticAlgorithm:
         best = float(isl.scores.min())
         improved = not isl.best_history or best < isl.best_history[-1] - 1e-12
         isl.best_history.append(best)
+        # Improvements below 1e-5 do not count as progress for the restart rule.
+        if best < isl.stagnant_ref - 1e-5:
+            isl.stagnant, isl.stagnant_ref = 0, best
+        else:
+            isl.stagnant += 1
         div = _diversity(isl.genes)
         if div > 0.25:
             isl.tournament = min(isl.tournament + 1, 8)
@@ -381,15 +430,13 @@ class GeneticAlgorithm:
 
     @staticmethod
     def _adapt_migration(state: GAState) -> None:
-        """Migrate more often when every island stagnates, less often while they improve."""
-        stagnant = all(
-            len(isl.best_history) > 5 and isl.best_history[-6] - isl.best_history[-1] < 1e-4
-            for isl in state.islands
-        )
-        if stagnant:
-            state.migration_interval = max(2, state.migration_interval - 1)
+        """Migrate less often when the islands' bests have become alike, more when they differ."""
+        bests = np.array([isl.scores.min() for isl in state.islands])
+        alike = float(bests.max() - bests.min()) < 1e-4 * float(bests.min())
+        if alike:
+            state.migration_interval = min(50, state.migration_interval + 2)
         else:
-            state.migration_interval = min(30, state.migration_interval + 1)
+            state.migration_interval = max(5, state.migration_interval - 1)
 
     def _record(self, state: GAState) -> None:
         row: dict[str, float] = {"generation": float(state.generation), "best": state.best_score}
