@@ -78,7 +78,8 @@ class GASettings:
 
 
 PRESETS: dict[str, GASettings] = {
-    # The embedded quick run: about 10 minutes on a 2-core machine, and already
+    # The embedded quick run: about 3 minutes on a 2-core machine (plus the baseline
+    # on first use, about 2 minutes), and already
     # below 1 (better than per-case optimal static LQR on average).
     "quick": GASettings(pop_size=24, islands=4, generations=250),
     # The paper's run: 112 chromosomes, 4 populations, 1,500 generations.
