@@ -65,3 +65,38 @@ def test_statistics_on_known_table() -> None:
     assert q["control_variance"]["p05"] == pytest.approx(1.0)
     text = format_statistics(s)
     assert "75.00 %" in text and "100.00 %" in text and "89.8 %" in text
+
+
+def test_study_resumes_without_redoing_chunks_and_pairs_draws(system, tmp_path) -> None:
+    """Both controllers see the same plants; a rerun redoes only missing chunks."""
+    from helpers import fixed_genes
+
+    from gflqr_cas.baseline import static_lqr_engine
+    from gflqr_cas.controller import gflqr_steps
+    from gflqr_cas.engine import Engine
+    from gflqr_cas.fuzzy import TreeShape, decode
+    from gflqr_cas.robustness import StudySettings, run_study
+    from gflqr_cas.scenarios import training_cases
+
+    shape = TreeShape()
+    cases = training_cases()[:2]
+    g_eng = Engine(gflqr_steps(system, shape), system.cfg.sim, system.tau_max)
+    l_eng = static_lqr_engine(system)
+    vec = decode(shape, fixed_genes(shape)).to_vector()
+    q = np.tile([100.0, 100.0, 1.0, 1.0], (88, 1))
+    settings = StudySettings(draws_per_case=6, spread=0.1, seed=2, chunk_draws=3)
+    first = run_study(cases, (g_eng, vec), (l_eng, q), settings, tmp_path)
+    assert len(first["case"]) == 2 * 6 * 2
+    g, lq = first["controller"] == 0, first["controller"] == 1
+    for col in ("case", "draw", "k_m1", "k_m2", "k_l1", "k_l2"):
+        np.testing.assert_array_equal(first[col][g], first[col][lq])
+    chunks = sorted((tmp_path / "chunks").glob("*.npz"))
+    assert len(chunks) == 4
+    stamps = {c.name: c.stat().st_mtime_ns for c in chunks}
+    chunks[1].unlink()  # as if the study had been interrupted before this chunk
+    again = run_study(cases, (g_eng, vec), (l_eng, q), settings, tmp_path)
+    for c in sorted((tmp_path / "chunks").glob("*.npz")):
+        if c.name != chunks[1].name:
+            assert c.stat().st_mtime_ns == stamps[c.name], f"{c.name} was recomputed"
+    for col in first:
+        np.testing.assert_array_equal(first[col], again[col])
