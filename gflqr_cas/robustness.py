@@ -127,6 +127,8 @@ def run_study(
                         np.tile(ctrl, (k, 1)),
                         draws,
                         map=map,
+                        # chunks small enough to keep every core busy on one case's draws
+                        chunk=max(64, -(-k // (2 * eng.threads))),
                     )
                     cols.append(_rows(case, lo, draws, ctrl_id, res))
                 merged = {c: np.concatenate([part[c] for part in cols]) for c in COLUMNS}
