@@ -351,13 +351,15 @@ def _run_piece(engine: Engine, piece: Piece) -> BatchResult:
     return engine.run_chunk(*piece)
 
 
-_ENGINES: dict[tuple[str, float, float, float], Engine] = {}
+_ENGINES: dict[tuple[str, float, float, float, tuple[float, ...]], Engine] = {}
 _ENGINES_LOCK = threading.Lock()
 
 
 def _engine_from_source(source: str, sim: SimConfig, tau_max: np.ndarray, threads: int) -> Engine:
     # One Engine per source and settings in a process: unpickling many chunks reuses it.
-    key = (hashlib.sha256(source.encode()).hexdigest(), sim.dt, sim.t_max, sim.tol)
+    # tau_max enters the cost, so it is part of the key too (same C, other limits).
+    limits = tuple(float(v) for v in np.asarray(tau_max).ravel())
+    key = (hashlib.sha256(source.encode()).hexdigest(), sim.dt, sim.t_max, sim.tol, limits)
     with _ENGINES_LOCK:
         eng = _ENGINES.get(key)
         if eng is None:
