@@ -2,7 +2,7 @@
 
 Run by hand: ``python benchmarks/baseline.py [--cases 10] [--factor 10]``. Computes the
 default baseline, then re-optimises ``--cases`` evenly spread cases with ``--factor``
-times the CMA-ES budget (and a finer grid) under other seeds, and prints how much each
+times the CMA-ES and polish budgets (and a 9^4 grid) under other seeds, and prints how much each
 improved. The baseline is trusted when no case improves by more than 1 %.
 """
 
@@ -38,7 +38,13 @@ def main() -> None:
     eng = static_lqr_engine(system)
     worst = 0.0
     for seed in (11, 12):
-        big = replace(default, grid=9, generations=default.generations * args.factor, seed=seed)
+        big = replace(
+            default,
+            grid=9,
+            generations=default.generations * args.factor,
+            polish_generations=default.polish_generations * args.factor,
+            seed=seed,
+        )
         t0 = time.perf_counter()
         _z, j = optimise(system, sub, big, eng)
         dt = time.perf_counter() - t0

@@ -34,10 +34,16 @@ Progress = Callable[[int, int], None]
 class BaselineSettings:
     """Optimiser budget and seed.
 
-    ``grid`` points per axis for the initial scan, then ``starts`` CMA-ES searches per
-    case from its best distinct grid points, each with ``popsize`` candidates for
-    ``generations`` generations starting at step ``sigma0`` (decades). The budget per
-    case is ``grid**4 + starts * popsize * generations`` closed-loop runs.
+    ``grid`` points per axis for the initial scan; then ``starts`` CMA-ES searches per
+    case from its best distinct grid points, starting at step ``sigma0`` (decades)
+    with ``popsize`` candidates. A converged search restarts from the case's next
+    grid point with its population multiplied by ``ipop`` (IPOP-CMA-ES: larger
+    populations see through a rugged landscape), up to ``popsize * max_ipop``. The
+    searches of a case share ``starts * popsize * generations`` closed-loop runs.
+    Then ``pool``: every case's best weights are tried on every other case (the
+    88 cases come in mirror-image pairs with the same optimum, and neighbouring
+    targets share basins); and a last local CMA-ES per case (``polish_generations``
+    of ``popsize`` at step ``polish_sigma``) refines the winner.
     """
 
     grid: int = 7
@@ -45,12 +51,31 @@ class BaselineSettings:
     popsize: int = 16
     generations: int = 150
     sigma0: float = 1.0
+    ipop: int = 2
+    max_ipop: int = 8
+    pool: bool = True
+    polish_generations: int = 40
+    polish_sigma: float = 0.3
     seed: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("grid", "starts", "popsize", "generations", "ipop", "max_ipop"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"baseline {name} must be a positive integer, got {v!r}")
+        if self.popsize < 2:
+            raise ValueError(f"baseline popsize must be at least 2, got {self.popsize}")
+        if self.polish_generations < 0:
+            raise ValueError("baseline polish_generations must be >= 0")
 
     @property
     def budget(self) -> int:
-        """Closed-loop runs per case."""
-        return self.grid**4 + self.starts * self.popsize * self.generations
+        """Closed-loop runs per case (besides the pooling runs, one per case and pass)."""
+        return (
+            self.grid**4
+            + self.starts * self.popsize * self.generations
+            + self.popsize * self.polish_generations
+        )
 
 
 @dataclass
@@ -161,6 +186,67 @@ def evaluate_static(
     return engine.run(x0, xs, 10.0 ** np.asarray(log10_q), p)
 
 
+def _cma(x0: np.ndarray, sigma: float, popsize: int, seed: int, lo: float, hi: float) -> Any:
+    import cma
+
+    return cma.CMAEvolutionStrategy(
+        np.asarray(x0, float).tolist(),
+        sigma,
+        {
+            "bounds": [lo, hi],
+            "popsize": popsize,
+            "seed": seed,
+            "verbose": -9,
+            "tolfun": 1e-9,
+            "tolx": 1e-6,
+        },
+    )
+
+
+def _run_strategies(
+    eng: Engine,
+    x0: np.ndarray,
+    xs: np.ndarray,
+    strategies: list[Any],
+    owners: list[int],
+    lo: float,
+    hi: float,
+    best_z: np.ndarray,
+    best_j: np.ndarray,
+) -> None:
+    """One generation of every strategy, all candidates in one engine batch."""
+    ones = np.ones(eng.nplant)
+    asks = [np.clip(np.array(s.ask()), lo, hi) for s in strategies]
+    reps = [len(a) for a in asks]
+    idx = np.repeat(owners, reps)
+    r = eng.run(x0[idx], xs[idx], 10.0 ** np.concatenate(asks), ones)
+    pos = 0
+    for strat, z, k, i in zip(strategies, asks, reps, owners, strict=True):
+        c = r.cost[pos : pos + k]
+        strat.tell(list(z), c.tolist())
+        m = int(np.argmin(c))
+        if c[m] < best_j[i]:
+            best_j[i], best_z[i] = c[m], z[m]
+        pos += k
+
+
+def _pool(
+    eng: Engine, x0: np.ndarray, xs: np.ndarray, best_z: np.ndarray, best_j: np.ndarray
+) -> None:
+    """Try every case's best weights on every case; keep what is better (in place)."""
+    n = len(x0)
+    if n < 2:
+        return
+    res = eng.run(
+        np.repeat(x0, n, 0), np.repeat(xs, n, 0), np.tile(10.0**best_z, (n, 1)), np.ones(eng.nplant)
+    )
+    costs = res.cost.reshape(n, n)
+    j = np.argmin(costs, axis=1)
+    better = costs[np.arange(n), j] < best_j
+    best_z[better] = best_z[j[better]].copy()
+    best_j[better] = costs[np.arange(n), j][better]
+
+
 def optimise(
     system: System,
     cases: list[Case],
@@ -169,9 +255,11 @@ def optimise(
     progress: Progress | None = None,
     case_seeds: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Minimise each case's ``J`` over log10 Q; returns ``(log10_q, J)`` per case."""
-    import cma
+    """Minimise each case's ``J`` over log10 Q; returns ``(log10_q, J)`` per case.
 
+    Progress is reported in generations of the main CMA-ES stage (``settings.generations``
+    in all), measured by the runs the slowest case has used.
+    """
     eng = engine or static_lqr_engine(system)
     lo, hi = system.cfg.lqr.q_log10_min, system.cfg.lqr.q_log10_max
     nq = 2 * system.n
@@ -192,62 +280,94 @@ def optimise(
         progress(0, total)
 
     # 2. CMA-ES from each case's best few grid points (a rugged landscape has several
-    #    basins), every strategy's candidates in one engine batch per generation.
+    #    basins); every strategy's candidates in one engine batch per generation.
     seeds = (
         np.asarray(case_seeds)
         if case_seeds is not None
         else settings.seed * 1000 + np.arange(n_cases)
     )
     order = np.argsort(costs, axis=1, kind="stable")
-    owners: list[int] = []
-    strategies = []
-    # A converged search restarts from the case's next-best grid point, so the whole
-    # budget goes into exploring basins rather than idling.
+    budget = settings.starts * settings.popsize * settings.generations
+    used = np.zeros(n_cases, dtype=np.int64)
+    # A converged search restarts from the case's next-best grid point with a larger
+    # population (IPOP), so the whole budget goes into exploring basins.
     next_start = np.full(n_cases, min(settings.starts, g))
-
-    def new_strategy(i: int, k: int) -> Any:
-        return cma.CMAEvolutionStrategy(
-            grid[order[i, k % g]].tolist(),
-            settings.sigma0,
-            {
-                "bounds": [lo, hi],
-                "popsize": settings.popsize,
-                "seed": int(seeds[i]) * 1000 + k + 1,
-                "verbose": -9,
-                "tolfun": 1e-9,
-                "tolx": 1e-6,
-            },
-        )
+    owners: list[int] = []
+    strategies: list[Any] = []
+    max_pop = settings.popsize * settings.max_ipop
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for i in range(n_cases):
             for k in range(min(settings.starts, g)):
                 owners.append(i)
-                strategies.append(new_strategy(i, k))
-        for gen in range(settings.generations):
-            for j, strat in enumerate(strategies):
+                strategies.append(
+                    _cma(
+                        grid[order[i, k]],
+                        settings.sigma0,
+                        settings.popsize,
+                        int(seeds[i]) * 1000 + k + 1,
+                        lo,
+                        hi,
+                    )
+                )
+        reported = 0
+        while strategies:
+            live_o: list[int] = []
+            live_s: list[Any] = []
+            for i, strat in zip(owners, strategies, strict=True):
                 if strat.stop():
-                    i = owners[j]
-                    strategies[j] = new_strategy(i, int(next_start[i]))
+                    k = int(next_start[i])
                     next_start[i] += 1
-            active = list(range(len(strategies)))
-            asks = {j: np.clip(np.array(strategies[j].ask()), lo, hi) for j in active}
-            z = np.concatenate([asks[j] for j in active])
-            reps = [len(asks[j]) for j in active]
-            idx = np.repeat([owners[j] for j in active], reps)
-            r = eng.run(x0[idx], xs[idx], 10.0**z, ones)
-            pos = 0
-            for j, k in zip(active, reps, strict=True):
-                c = r.cost[pos : pos + k]
-                strategies[j].tell(list(asks[j]), c.tolist())
-                m = int(np.argmin(c))
-                i = owners[j]
-                if c[m] < best_j[i]:
-                    best_j[i], best_z[i] = c[m], asks[j][m]
-                pos += k
-            if progress:
-                progress(gen + 1, total)
+                    pop = min(strat.popsize * settings.ipop, max_pop)
+                    strat = _cma(
+                        grid[order[i, k % g]],
+                        settings.sigma0,
+                        pop,
+                        int(seeds[i]) * 1000 + k + 1,
+                        lo,
+                        hi,
+                    )
+                # A search runs only while its case has runs left for a whole generation.
+                if used[i] + strat.popsize <= budget:
+                    used[i] += strat.popsize
+                    live_o.append(i)
+                    live_s.append(strat)
+            owners, strategies = live_o, live_s
+            if not strategies:
+                break
+            _run_strategies(eng, x0, xs, strategies, owners, lo, hi, best_z, best_j)
+            done = int(used.min()) * total // budget
+            if progress and done > reported:
+                reported = done
+                progress(done, total)
+
+        # 3. Pool the cases' winners, then polish each locally, then pool again.
+        if settings.pool:
+            _pool(eng, x0, xs, best_z, best_j)
+        if settings.polish_generations:
+            owners = list(range(n_cases))
+            strategies = [
+                _cma(
+                    best_z[i],
+                    settings.polish_sigma,
+                    settings.popsize,
+                    int(seeds[i]) * 1000 + 999,
+                    lo,
+                    hi,
+                )
+                for i in owners
+            ]
+            for _ in range(settings.polish_generations):
+                live = [(i, s) for i, s in zip(owners, strategies, strict=True) if not s.stop()]
+                if not live:
+                    break
+                owners, strategies = [i for i, _ in live], [s for _, s in live]
+                _run_strategies(eng, x0, xs, strategies, owners, lo, hi, best_z, best_j)
+        if settings.pool:
+            _pool(eng, x0, xs, best_z, best_j)
+    if progress:
+        progress(total, total)
     return best_z, best_j
 
 

@@ -145,22 +145,26 @@ def _progress_bar(total: int, desc: str) -> Any:
 
 
 @cli.command()
+@click.option("--grid", type=int, help="Grid points per log10 axis for the initial scan [7].")
+@click.option("--starts", type=int, help="Concurrent CMA-ES searches per case [8].")
+@click.option("--popsize", type=int, help="Initial CMA-ES population (IPOP restarts grow it) [16].")
 @click.option(
-    "--grid", default=5, show_default=True, help="Grid points per log10 axis for the initial scan."
+    "--generations", type=int, help="CMA-ES budget per case, in generations per search [150]."
 )
-@click.option("--starts", default=8, show_default=True, help="CMA-ES searches per case.")
-@click.option("--popsize", default=16, show_default=True, help="CMA-ES population per case.")
-@click.option("--generations", default=150, show_default=True, help="CMA-ES generations per case.")
-@click.option("--seed", default=1, show_default=True, help="Optimiser seed.")
+@click.option("--polish-generations", type=int, help="Final local CMA-ES generations [40].")
+@click.option("--no-pool", is_flag=True, help="Do not share winning weights between cases.")
+@click.option("--seed", type=int, help="Optimiser seed [1].")
 @click.option("--csv", "csv_path", type=click.Path(), help="Write the table as CSV here.")
 @click.option("--no-cache", is_flag=True, help="Recompute even if a cached baseline exists.")
 @model_options
 def baseline(
-    grid: int,
-    starts: int,
-    popsize: int,
-    generations: int,
-    seed: int,
+    grid: int | None,
+    starts: int | None,
+    popsize: int | None,
+    generations: int | None,
+    polish_generations: int | None,
+    no_pool: bool,
+    seed: int | None,
     csv_path: str | None,
     no_cache: bool,
     config_path: str | None,
@@ -168,15 +172,33 @@ def baseline(
     gravity: str | None,
     tau_max: str | None,
 ) -> None:
-    """Per-case optimal static LQR for the training cases (cached on disk)."""
+    """Per-case optimal static LQR for the training cases (cached on disk).
+
+    With no options this is exactly the baseline ``train`` uses (same cache entry).
+    """
+    from dataclasses import replace
+
     from .baseline import BaselineSettings, compute_baseline
     from .dynamics import build_system
 
     cfg = _config(config_path, urdf, gravity, tau_max)
     system = build_system(cfg)
-    settings = BaselineSettings(
-        grid=grid, starts=starts, popsize=popsize, generations=generations, seed=seed
-    )
+    given = {
+        "grid": grid,
+        "starts": starts,
+        "popsize": popsize,
+        "generations": generations,
+        "polish_generations": polish_generations,
+        "seed": seed,
+    }
+    try:
+        settings = replace(
+            BaselineSettings(),
+            pool=not no_pool,
+            **{k: v for k, v in given.items() if v is not None},
+        )
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
     bar = _progress_bar(settings.generations, "baseline (CMA-ES)")
 
     def progress(done: int, total: int) -> None:

@@ -2,8 +2,9 @@
 
 Kept out of ``cli.py`` (which only parses) so that tests and notebooks can run the
 same job. A run directory holds ``config.json`` (every setting), ``checkpoint.pkl``
-(after every generation), ``history.csv``, ``best_controller.json`` (the best tree
-so far, as a controller file), ``history.png`` and ``summary.json``.
+(after every generation), ``baseline.json`` (the run's own J_LQR*, reused on resume),
+``history.csv``, ``best_controller.json`` (the best tree so far, as a controller
+file), ``history.png`` and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 import tomllib
 
 from .artifacts import make_controller, save_controller
-from .baseline import BaselineSettings, compute_baseline
+from .baseline import Baseline, BaselineSettings, compute_baseline
 from .config import Config
 from .dynamics import build_system
 from .errors import ConfigError
@@ -157,17 +158,27 @@ def run_train_command(
     )
     echo(f"run directory = {run_dir}")
 
-    bsettings = BaselineSettings()
-    if baseline_generations is not None:
-        bsettings = replace(bsettings, generations=baseline_generations)
-    bar = progress_bar(bsettings.generations, "baseline: optimal LQR per case")
+    # A run keeps its own baseline: resuming scores children against the same J_LQR*
+    # as the checkpointed parents, even if the default baseline changed meanwhile.
+    saved_base = run_dir / "baseline.json"
+    if resume_dir and saved_base.is_file():
+        base = Baseline.from_json(json.loads(saved_base.read_text()))
+        if len(base.cost) != len(cases):
+            raise ConfigError(f"'{saved_base}' has {len(base.cost)} cases, the run {len(cases)}")
+        echo(f"baseline: the run's own ({saved_base})")
+    else:
+        bsettings = BaselineSettings()
+        if baseline_generations is not None:
+            bsettings = replace(bsettings, generations=baseline_generations)
+        bar = progress_bar(bsettings.generations, "baseline: optimal LQR per case")
 
-    def bprog(done: int, total: int) -> None:
-        bar.n = done
-        bar.refresh()
+        def bprog(done: int, total: int) -> None:
+            bar.n = done
+            bar.refresh()
 
-    base = compute_baseline(system, cases, bsettings, progress=bprog)
-    bar.close()
+        base = compute_baseline(system, cases, bsettings, progress=bprog)
+        bar.close()
+        dump_json(base.to_json(), saved_base)
     base.write_csv(run_dir / "baseline.csv")
     echo(
         f"baseline: mean optimal-LQR J = {base.cost.mean():.4f}, "
@@ -184,6 +195,10 @@ def run_train_command(
     gbar = progress_bar(settings.generations, "GA")
 
     def progress(state: GAState, s: GASettings) -> None:
+        if gbar.n == 0 and state.generation > 0:
+            # Resumed: rate and time left count from here, not from generation 0.
+            gbar.reset(total=s.generations)
+            gbar.initial = state.generation
         gbar.n = state.generation
         last = state.history[-1]
         gbar.set_postfix(best=f"{state.best_score:.4f}", mean=f"{last['mean']:.4f}", refresh=False)

@@ -62,10 +62,18 @@ def test_same_seed_same_history(straight, tmp_path) -> None:
     assert all(b2 <= b1 for b1, b2 in itertools.pairwise(best))
 
 
-def test_three_plus_resume_three_equals_six(straight, tmp_path) -> None:
+def test_three_plus_resume_three_equals_six(straight, tmp_path, monkeypatch) -> None:
     run = tmp_path / "split"
     assert _train(run, 3) == 0
     assert len(_history(run)) == 4
+    # Resuming scores against the run's own baseline.json, never a recomputed one
+    # (the default baseline may have changed since the run started).
+    import gflqr_cas.pipeline as pipeline
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("resume recomputed the baseline")
+
+    monkeypatch.setattr(pipeline, "compute_baseline", refuse)
     assert main(["train", "--resume", str(run), "--generations", "6"]) == 0
     assert _history(run) == straight
 
