@@ -222,6 +222,11 @@ def baseline(
 @click.option("--generations", type=int, help="Generations (in total, also when resuming).")
 @click.option("--seed", type=int, help="Random seed.")
 @click.option(
+    "--symmetry",
+    type=click.Choice(["none", "odd", "even"]),
+    help="Search only mirror-symmetric trees (odd or even bids; default: none, the full tree).",
+)
+@click.option(
     "--out", "out_dir", type=click.Path(), help="Run directory (default runs/train-<time>)."
 )
 @click.option(
@@ -242,6 +247,7 @@ def train(
     islands: int | None,
     generations: int | None,
     seed: int | None,
+    symmetry: str | None,
     out_dir: str | None,
     resume_dir: str | None,
     dask_address: str | None,
@@ -261,6 +267,7 @@ def train(
         islands=islands,
         generations=generations,
         seed=seed,
+        symmetry=symmetry,
         out_dir=out_dir,
         resume_dir=resume_dir,
         dask_address=dask_address,

@@ -24,6 +24,7 @@ from .config import Config
 from .dynamics import build_system
 from .errors import ConfigError
 from .fuzzy import TreeShape
+from .genome import Genome
 from .scenarios import training_cases
 from .training import (
     PRESETS,
@@ -45,7 +46,7 @@ def _train_table(config_path: str | None) -> dict[str, Any]:
     table = data.get("train", {})
     if not isinstance(table, dict):
         raise ConfigError("[train] must be a table")
-    known = {"preset", "pop_size", "islands", "generations", "seed"}
+    known = {"preset", "pop_size", "islands", "generations", "seed", "symmetry"}
     for key in table:
         if key not in known:
             raise ConfigError(
@@ -56,7 +57,7 @@ def _train_table(config_path: str | None) -> dict[str, Any]:
 
 def resolve_settings(
     preset: str | None,
-    overrides: dict[str, int | None],
+    overrides: dict[str, int | str | None],
     config_path: str | None,
     previous: dict[str, Any] | None = None,
 ) -> GASettings:
@@ -101,6 +102,7 @@ def run_train_command(
     islands: int | None,
     generations: int | None,
     seed: int | None,
+    symmetry: str | None,
     out_dir: str | None,
     resume_dir: str | None,
     dask_address: str | None,
@@ -134,10 +136,25 @@ def run_train_command(
             )
     settings = resolve_settings(
         preset,
-        {"pop_size": pop_size, "islands": islands, "generations": generations, "seed": seed},
+        {
+            "pop_size": pop_size,
+            "islands": islands,
+            "generations": generations,
+            "seed": seed,
+            "symmetry": symmetry,
+        },
         config_path,
         previous,
     )
+    if previous is not None:
+        # Only the number of generations may change when a run goes on.
+        for key in ("pop_size", "islands", "seed", "symmetry"):
+            was = previous.get(key, "none" if key == "symmetry" else None)
+            if getattr(settings, key) != was:
+                raise ConfigError(
+                    f"--resume continues the run as it was: its {key} is {was!r}, "
+                    f"not {getattr(settings, key)!r}"
+                )
     system = build_system(cfg)
     cases = training_cases(cfg.cases)
     if n_cases is not None:
@@ -204,11 +221,13 @@ def run_train_command(
         gbar.set_postfix(best=f"{state.best_score:.4f}", mean=f"{last['mean']:.4f}", refresh=False)
         gbar.refresh()
 
+    genome = Genome(shape, settings.symmetry)
+
     def on_generation(state: GAState) -> None:
         ctrl = make_controller(
             system,
             shape,
-            state.best_genes,
+            genome.expand(state.best_genes)[0],
             training={
                 "generation": state.generation,
                 "score": state.best_score,
@@ -238,7 +257,8 @@ def run_train_command(
             client.close()
     from .training import Evaluator
 
-    ratios = Evaluator(system, shape, cases, base).ratios(outcome.state.best_genes)[0]
+    best = genome.expand(outcome.state.best_genes)[0]
+    ratios = Evaluator(system, shape, cases, base).ratios(best)[0]
     summary = summarise(outcome.state, ratios, outcome.seconds, settings)
     summary["interrupted"] = outcome.interrupted
     dump_json(summary, run_dir / "summary.json")

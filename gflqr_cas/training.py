@@ -47,7 +47,8 @@ from .baseline import Baseline
 from .controller import gflqr_steps
 from .dynamics import System
 from .engine import BatchResult, Engine
-from .fuzzy import TreeShape, decode, random_genes
+from .fuzzy import TreeShape, decode
+from .genome import SYMMETRIES, Genome
 from .scenarios import Case, case_arrays
 
 if not hasattr(creator, "GflqrFitness"):
@@ -67,8 +68,13 @@ class GASettings:
     islands: int = 4
     generations: int = 60
     seed: int = 0
+    # The search space: the full chromosome, or a mirror-symmetric tree
+    # (:mod:`gflqr_cas.genome`).
+    symmetry: str = "none"
 
     def __post_init__(self) -> None:
+        if self.symmetry not in SYMMETRIES:
+            raise ValueError(f"unknown symmetry '{self.symmetry}'; known: {', '.join(SYMMETRIES)}")
         for name in ("pop_size", "islands", "generations"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
@@ -175,23 +181,13 @@ def _block_crossover(
             a[sl], b[sl] = b[sl], a[sl]
 
 
-def _blocks(shape: TreeShape) -> list[slice]:
-    out = []
-    pos = 0
-    for _ in range(shape.n_joints):
-        out.append(slice(pos, pos + shape.bid_rules))
-        pos += shape.bid_rules
-    for _ in range(shape.n_q):
-        out.append(slice(pos, pos + shape.q_rules))
-        pos += shape.q_rules
-    for _ in range(shape.n_q):
-        out.append(slice(pos, pos + 2))
-        pos += 2
-    return out
-
-
 class GeneticAlgorithm:
-    """Self-adaptive island GA over the tree's integer chromosome."""
+    """Self-adaptive island GA over the tree's integer chromosome.
+
+    It searches ``settings.symmetry``'s genome; ``evaluate`` and ``seeds`` are in full
+    chromosomes, and so is :meth:`full` of any searched one. ``GAState.best_genes``
+    holds the searched genes.
+    """
 
     def __init__(
         self,
@@ -202,15 +198,24 @@ class GeneticAlgorithm:
     ) -> None:
         self.shape = shape
         self.settings = settings
-        self.evaluate = evaluate
-        self.card = shape.gene_cardinality
-        self.n_genes = shape.n_genes
-        self.blocks = _blocks(shape)
-        self.seeds = seeds
+        self.genome = Genome(shape, settings.symmetry)
+        self._evaluate_full = evaluate
+        self.card = self.genome.gene_cardinality
+        self.n_genes = self.genome.n_genes
+        self.blocks = self.genome.blocks()
+        self.seeds = None if seeds is None else self.genome.reduce(seeds)
         self.tau = 1.0 / np.sqrt(2.0 * self.n_genes)
         # Floor of the per-gene mutation rate: about one gene per child.
         self.rate_min = 1.0 / self.n_genes
         self.patience = 25
+
+    def full(self, genes: np.ndarray) -> np.ndarray:
+        """Full chromosomes (rows) of searched ones."""
+        return self.genome.expand(genes)
+
+    def evaluate(self, genes: np.ndarray) -> np.ndarray:
+        """Scores of searched chromosomes (rows)."""
+        return self._evaluate_full(self.genome.expand(genes))
 
     # -- setup -----------------------------------------------------------------------
     def initial_state(self) -> GAState:
@@ -218,7 +223,7 @@ class GeneticAlgorithm:
         s = self.settings
         rng = np.random.default_rng(s.seed)
         genes = np.array(
-            [random_genes(self.shape, rng) for _ in range(s.islands * s.pop_size)], dtype=np.int64
+            [self.genome.random(rng) for _ in range(s.islands * s.pop_size)], dtype=np.int64
         )
         if self.seeds is not None:
             k = min(len(self.seeds), len(genes))
@@ -366,7 +371,7 @@ class GeneticAlgorithm:
         n_random = max(1, n // 4)
         for i in range(n):
             if i < n_random:
-                out[i] = random_genes(self.shape, rng)
+                out[i] = self.genome.random(rng)
                 continue
             rate = float(np.exp(rng.uniform(np.log(0.02), np.log(0.15))))
             mask = rng.random(self.n_genes) < rate
