@@ -55,7 +55,7 @@ def engine(system) -> Any:
 def test_budget_is_kept_and_result_is_what_the_loop_gives(system, engine) -> None:
     cases = training_cases()[:3]
     counting = CountingEngine(engine)
-    z, j = optimise(system, cases, SMALL, counting)
+    z, j = optimise(system, cases, SMALL, counting)  # type: ignore[arg-type]
     n = len(cases)
     # Grid + CMA-ES + polish per case, plus two pooling passes of n x n runs.
     assert counting.runs <= n * SMALL.budget + 2 * n * n
