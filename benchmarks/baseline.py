@@ -2,8 +2,9 @@
 
 Run by hand: ``python benchmarks/baseline.py [--cases 10] [--factor 10]``. Computes the
 default baseline, then re-optimises ``--cases`` evenly spread cases with ``--factor``
-times the CMA-ES and polish budgets (and a 9^4 grid) under other seeds, and prints how much each
-improved. The baseline is trusted when no case improves by more than 1 %.
+times the budget of every stage (grid scan, CMA-ES, polish) under other seeds, and
+prints how much each improved. The baseline is trusted when no case improves by more
+than 1 %.
 """
 
 from __future__ import annotations
@@ -38,9 +39,11 @@ def main() -> None:
     eng = static_lqr_engine(system)
     worst = 0.0
     for seed in (11, 12):
+        # Every stage gets `factor` times its runs: the grid scan too (its points per
+        # axis grow by factor^(1/4)), since the grid is what finds the basins.
         big = replace(
             default,
-            grid=9,
+            grid=round(default.grid * args.factor**0.25),
             generations=default.generations * args.factor,
             polish_generations=default.polish_generations * args.factor,
             seed=seed,

@@ -39,11 +39,17 @@ class BaselineSettings:
     with ``popsize`` candidates. A converged search restarts from the case's next
     grid point with its population multiplied by ``ipop`` (IPOP-CMA-ES: larger
     populations see through a rugged landscape), up to ``popsize * max_ipop``. The
-    searches of a case share ``starts * popsize * generations`` closed-loop runs.
-    Then ``pool``: every case's best weights are tried on every other case (the
-    88 cases come in mirror-image pairs with the same optimum, and neighbouring
-    targets share basins); and a last local CMA-ES per case (``polish_generations``
-    of ``popsize`` at step ``polish_sigma``) refines the winner.
+    searches of a case share ``starts * popsize * generations`` closed-loop runs per
+    round. After each round, ``pool``: every case's best weights are tried on every
+    other case (the 88 cases come in mirror-image pairs with the same optimum, and
+    neighbouring targets share basins). Up to ``rounds`` further rounds follow for
+    the cases whose best the last round still lowered by more than ``round_tol``
+    (relative): a smooth case stops after one, a rugged one keeps searching. Last,
+    a local CMA-ES per case (``polish_generations`` of ``popsize`` at step
+    ``polish_sigma``) refines the winner, and the winners are pooled once more. With
+    ``smooth``, CMA-ES ranks candidates by J with the settling time interpolated
+    between samples (``BatchResult.cost_smooth``), which removes the ``dt`` steps
+    that make the sampled J a staircase; the result is the best sampled J found.
     """
 
     grid: int = 7
@@ -54,6 +60,9 @@ class BaselineSettings:
     ipop: int = 2
     max_ipop: int = 8
     pool: bool = True
+    smooth: bool = True
+    rounds: int = 4
+    round_tol: float = 0.002
     polish_generations: int = 40
     polish_sigma: float = 0.3
     seed: int = 1
@@ -65,15 +74,25 @@ class BaselineSettings:
                 raise ValueError(f"baseline {name} must be a positive integer, got {v!r}")
         if self.popsize < 2:
             raise ValueError(f"baseline popsize must be at least 2, got {self.popsize}")
-        if self.polish_generations < 0:
-            raise ValueError("baseline polish_generations must be >= 0")
+        if self.polish_generations < 0 or self.rounds < 0:
+            raise ValueError("baseline polish_generations and rounds must be >= 0")
+
+    @property
+    def progress_total(self) -> int:
+        """Steps a progress bar of :func:`optimise` counts to: CMA-ES generations of all rounds."""
+        return self.generations * (1 + self.rounds)
 
     @property
     def budget(self) -> int:
-        """Closed-loop runs per case (besides the pooling runs, one per case and pass)."""
+        """Closed-loop runs per case at most (besides pooling: one run per case pair and pass).
+
+        A case that converges in the first CMA-ES round uses
+        ``grid**4 + starts * popsize * generations + popsize * polish_generations``;
+        each further round adds ``starts * popsize * generations``.
+        """
         return (
             self.grid**4
-            + self.starts * self.popsize * self.generations
+            + (1 + self.rounds) * self.starts * self.popsize * self.generations
             + self.popsize * self.polish_generations
         )
 
@@ -213,17 +232,23 @@ def _run_strategies(
     hi: float,
     best_z: np.ndarray,
     best_j: np.ndarray,
+    smooth: bool,
 ) -> None:
-    """One generation of every strategy, all candidates in one engine batch."""
+    """One generation of every strategy, all candidates in one engine batch.
+
+    With ``smooth`` the strategies rank candidates by J with an interpolated settling
+    time (no ``dt`` steps in the landscape); the incumbents are kept by the true J.
+    """
     ones = np.ones(eng.nplant)
     asks = [np.clip(np.array(s.ask()), lo, hi) for s in strategies]
     reps = [len(a) for a in asks]
     idx = np.repeat(owners, reps)
     r = eng.run(x0[idx], xs[idx], 10.0 ** np.concatenate(asks), ones)
     pos = 0
+    rank = r.cost_smooth if smooth and r.cost_smooth is not None else r.cost
     for strat, z, k, i in zip(strategies, asks, reps, owners, strict=True):
         c = r.cost[pos : pos + k]
-        strat.tell(list(z), c.tolist())
+        strat.tell(list(z), rank[pos : pos + k].tolist())
         m = int(np.argmin(c))
         if c[m] < best_j[i]:
             best_j[i], best_z[i] = c[m], z[m]
@@ -257,8 +282,9 @@ def optimise(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Minimise each case's ``J`` over log10 Q; returns ``(log10_q, J)`` per case.
 
-    Progress is reported in generations of the main CMA-ES stage (``settings.generations``
-    in all), measured by the runs the slowest case has used.
+    Progress is reported in CMA-ES generations (``settings.progress_total`` in all,
+    every round counted; rounds that no case needs are skipped at the end), measured
+    by the runs the slowest active case has used.
     """
     eng = engine or static_lqr_engine(system)
     lo, hi = system.cfg.lqr.q_log10_min, system.cfg.lqr.q_log10_max
@@ -275,9 +301,8 @@ def optimise(
     costs = res.cost.reshape(n_cases, g)
     best_z = grid[np.argmin(costs, axis=1)].copy()
     best_j = costs.min(axis=1)
-    total = settings.generations
     if progress:
-        progress(0, total)
+        progress(0, settings.progress_total)
 
     # 2. CMA-ES from each case's best few grid points (a rugged landscape has several
     #    basins); every strategy's candidates in one engine batch per generation.
@@ -288,63 +313,69 @@ def optimise(
     )
     order = np.argsort(costs, axis=1, kind="stable")
     budget = settings.starts * settings.popsize * settings.generations
-    used = np.zeros(n_cases, dtype=np.int64)
     # A converged search restarts from the case's next-best grid point with a larger
     # population (IPOP), so the whole budget goes into exploring basins.
-    next_start = np.full(n_cases, min(settings.starts, g))
-    owners: list[int] = []
-    strategies: list[Any] = []
+    next_start = np.zeros(n_cases, dtype=np.int64)
     max_pop = settings.popsize * settings.max_ipop
+    total = settings.progress_total
+
+    def next_search(i: int, pop: int) -> Any:
+        k = int(next_start[i])
+        next_start[i] += 1
+        return _cma(
+            grid[order[i, k % g]], settings.sigma0, pop, int(seeds[i]) * 1000 + k + 1, lo, hi
+        )
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        for i in range(n_cases):
-            for k in range(min(settings.starts, g)):
-                owners.append(i)
-                strategies.append(
-                    _cma(
-                        grid[order[i, k]],
-                        settings.sigma0,
-                        settings.popsize,
-                        int(seeds[i]) * 1000 + k + 1,
-                        lo,
-                        hi,
-                    )
+        active = list(range(n_cases))
+        for rnd in range(1 + settings.rounds):
+            before = best_j.copy()
+            used = np.zeros(n_cases, dtype=np.int64)
+            owners: list[int] = []
+            strategies: list[Any] = []
+            for i in active:
+                for k in range(min(settings.starts, g)):
+                    owners.append(i)
+                    if rnd > 0 and k == 0:
+                        # A later round also searches again around the incumbent.
+                        seed = int(seeds[i]) * 1000 + 900 + rnd
+                        strategies.append(
+                            _cma(best_z[i], settings.sigma0, settings.popsize, seed, lo, hi)
+                        )
+                    else:
+                        strategies.append(next_search(i, settings.popsize))
+            reported = 0
+            while strategies:
+                live_o: list[int] = []
+                live_s: list[Any] = []
+                for i, strat in zip(owners, strategies, strict=True):
+                    if strat.stop():
+                        strat = next_search(i, min(strat.popsize * settings.ipop, max_pop))
+                    # A search runs only while its case has runs left for a whole generation.
+                    if used[i] + strat.popsize <= budget:
+                        used[i] += strat.popsize
+                        live_o.append(i)
+                        live_s.append(strat)
+                owners, strategies = live_o, live_s
+                if not strategies:
+                    break
+                _run_strategies(
+                    eng, x0, xs, strategies, owners, lo, hi, best_z, best_j, settings.smooth
                 )
-        reported = 0
-        while strategies:
-            live_o: list[int] = []
-            live_s: list[Any] = []
-            for i, strat in zip(owners, strategies, strict=True):
-                if strat.stop():
-                    k = int(next_start[i])
-                    next_start[i] += 1
-                    pop = min(strat.popsize * settings.ipop, max_pop)
-                    strat = _cma(
-                        grid[order[i, k % g]],
-                        settings.sigma0,
-                        pop,
-                        int(seeds[i]) * 1000 + k + 1,
-                        lo,
-                        hi,
-                    )
-                # A search runs only while its case has runs left for a whole generation.
-                if used[i] + strat.popsize <= budget:
-                    used[i] += strat.popsize
-                    live_o.append(i)
-                    live_s.append(strat)
-            owners, strategies = live_o, live_s
-            if not strategies:
+                done = int(used[active].min()) * settings.generations // budget
+                if progress and done > reported:
+                    reported = done
+                    progress(rnd * settings.generations + done, total)
+            if settings.pool:
+                _pool(eng, x0, xs, best_z, best_j)
+            # Another round only for the cases this one still improved: a smooth case
+            # has converged, a rugged one (scattered basins) gets more searches.
+            active = [i for i in active if best_j[i] < before[i] * (1 - settings.round_tol)]
+            if not active:
                 break
-            _run_strategies(eng, x0, xs, strategies, owners, lo, hi, best_z, best_j)
-            done = int(used.min()) * total // budget
-            if progress and done > reported:
-                reported = done
-                progress(done, total)
 
-        # 3. Pool the cases' winners, then polish each locally, then pool again.
-        if settings.pool:
-            _pool(eng, x0, xs, best_z, best_j)
+        # 4. Polish each case's winner locally, then pool again.
         if settings.polish_generations:
             owners = list(range(n_cases))
             strategies = [
@@ -363,7 +394,9 @@ def optimise(
                 if not live:
                     break
                 owners, strategies = [i for i, _ in live], [s for _, s in live]
-                _run_strategies(eng, x0, xs, strategies, owners, lo, hi, best_z, best_j)
+                _run_strategies(
+                    eng, x0, xs, strategies, owners, lo, hi, best_z, best_j, settings.smooth
+                )
         if settings.pool:
             _pool(eng, x0, xs, best_z, best_j)
     if progress:

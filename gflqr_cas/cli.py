@@ -183,7 +183,7 @@ def baseline(
 
     cfg = _config(config_path, urdf, gravity, tau_max)
     system = build_system(cfg)
-    given = {
+    given: dict[str, Any] = {
         "grid": grid,
         "starts": starts,
         "popsize": popsize,
@@ -199,7 +199,7 @@ def baseline(
         )
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
-    bar = _progress_bar(settings.generations, "baseline (CMA-ES)")
+    bar = _progress_bar(settings.progress_total, "baseline (CMA-ES)")
 
     def progress(done: int, total: int) -> None:
         bar.n = done

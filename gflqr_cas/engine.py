@@ -120,6 +120,9 @@ class BatchResult:
     states: np.ndarray | None = None  # (n_traj, max_steps + 1, nx), NaN after the stop
     torques: np.ndarray | None = None  # (n_traj, max_steps, nu)
     aux: np.ndarray | None = None  # (n_traj, max_steps, naux)
+    # J with the settling time interpolated where the error crossed the tolerance (not
+    # quantised by dt): what optimisers rank by; ``cost`` is the SPEC's J.
+    cost_smooth: np.ndarray | None = None
 
     @property
     def success(self) -> np.ndarray:
@@ -158,6 +161,11 @@ def concat(results: Iterable[BatchResult]) -> BatchResult:
         states=first.states,
         torques=first.torques,
         aux=first.aux,
+        cost_smooth=(
+            None
+            if any(p.cost_smooth is None for p in parts)
+            else np.concatenate([p.cost_smooth for p in parts if p.cost_smooth is not None])
+        ),
     )
 
 
@@ -261,7 +269,7 @@ class Engine:
         xsa = self._check("xstar", xstar, self.nx, n)
         ca_ = self._check("ctrl", ctrl, self.nctrl, n)
         pa = self._check("plant", plant, self.nplant, n)
-        ncol = _COL_IAC + 2 * self.nu + 1
+        ncol = _COL_IAC + 2 * self.nu + 2
         out = np.zeros((n, ncol))
         ms = self.sim.max_steps
         nt = min(n_traj, n)
@@ -300,6 +308,7 @@ class Engine:
             states=tx[:nt] if nt else None,
             torques=tt[:nt] if nt else None,
             aux=ta[:nt, :, : self.naux] if nt else None,
+            cost_smooth=out[:, _COL_IAC + 2 * nu + 1].copy(),
         )
 
     def run(

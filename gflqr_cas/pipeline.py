@@ -187,7 +187,7 @@ def run_train_command(
         bsettings = BaselineSettings()
         if baseline_generations is not None:
             bsettings = replace(bsettings, generations=baseline_generations)
-        bar = progress_bar(bsettings.generations, "baseline: optimal LQR per case")
+        bar = progress_bar(bsettings.progress_total, "baseline: optimal LQR per case")
 
         def bprog(done: int, total: int) -> None:
             bar.n = done

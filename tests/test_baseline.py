@@ -57,8 +57,9 @@ def test_budget_is_kept_and_result_is_what_the_loop_gives(system, engine) -> Non
     counting = CountingEngine(engine)
     z, j = optimise(system, cases, SMALL, counting)  # type: ignore[arg-type]
     n = len(cases)
-    # Grid + CMA-ES + polish per case, plus two pooling passes of n x n runs.
-    assert counting.runs <= n * SMALL.budget + 2 * n * n
+    # Grid + CMA-ES rounds + polish per case, plus a pooling pass of n x n runs after
+    # every round and after the polish.
+    assert counting.runs <= n * SMALL.budget + (SMALL.rounds + 2) * n * n
     # Most of the CMA-ES budget is spent (a search stops only when a whole generation
     # no longer fits).
     assert counting.runs >= n * (SMALL.grid**4 + SMALL.starts * SMALL.popsize * 10)

@@ -54,6 +54,28 @@ def test_static_lqr_matches_reference_with_perturbed_plants(system, lqr_setup) -
     _assert_same_as_reference(system, steps, eng, x0, xs, K, plant)
 
 
+def test_smoothed_cost_interpolates_the_settling_time(system, lqr_setup) -> None:
+    """cost_smooth is J with Ts where the sampled error crossed the tolerance."""
+    _cases, x0, xs, K, _steps, eng = lqr_setup
+    plant = np.ones((len(x0), 4))
+    batch = eng.run(x0, xs, K, plant, n_traj=len(x0))
+    assert batch.cost_smooth is not None
+    dt, tol = system.cfg.sim.dt, system.cfg.sim.tol
+    for i in range(len(x0)):
+        run = batch.run(i)
+        assert run.states is not None
+        err = np.abs(run.states - xs[i]).max(axis=1)
+        assert err[-1] <= tol < err[-2]  # settled at the last sample, not before
+        frac = (err[-2] - tol) / (err[-2] - err[-1])
+        expected = run.cost - run.ts + (run.steps - 1 + frac) * dt
+        assert batch.cost_smooth[i] == pytest.approx(expected, rel=1e-12)
+        assert run.cost - dt < batch.cost_smooth[i] <= run.cost
+    # A run that never settles keeps its cost.
+    slow = eng.run(x0[:3], xs[:3], 1e-3 * K[:3], plant[:3])
+    assert not slow.success.any()
+    np.testing.assert_array_equal(slow.cost_smooth, slow.cost)
+
+
 def test_results_do_not_depend_on_threads_or_chunks(system, lqr_setup) -> None:
     _cases, x0, xs, K, steps, _eng = lqr_setup
     plant = parameter_draws(len(x0), 0.10, seed=3)

@@ -26,7 +26,8 @@
 #define GF_COL_STEPS 1
 #define GF_COL_TS 2
 #define GF_COL_COST 3
-#define GF_COL_IAC 4 /* then nu IAC columns, nu torque-variance columns, cold solves */
+#define GF_COL_IAC 4 /* then nu IAC columns, nu torque-variance columns, cold solves,
+                        the smoothed cost */
 
 typedef int (*gf_step_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
 
@@ -51,7 +52,7 @@ int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double
   gf_sizes(sz);
   const casadi_int nx = sz[0], nu = sz[1], nctrl = sz[2], nplant = sz[3], nmem = sz[4],
                    naux = sz[5];
-  const long ncol = GF_COL_IAC + 2 * nu + 1;
+  const long ncol = GF_COL_IAC + 2 * nu + 2;
   casadi_int na1, nr1, ni1, nw1, na2, nr2, ni2, nw2;
   cl_first_work(&na1, &nr1, &ni1, &nw1);
   cl_rest_work(&na2, &nr2, &ni2, &nw2);
@@ -78,6 +79,7 @@ int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double
     for (casadi_int i = 0; i < nu; ++i) iac[i] = s1[i] = s2[i] = 0.0;
     int status = GF_TIMEOUT;
     long k = 0, cold = 0;
+    double err_prev = 0.0, err_last = 0.0;
     double *tx = (r < n_traj) ? traj_x + r * (max_steps + 1) * nx : NULL;
     double *tt = (r < n_traj) ? traj_tau + r * max_steps * nu : NULL;
     double *ta = (r < n_traj) ? traj_aux + r * max_steps * naux : NULL;
@@ -91,6 +93,8 @@ int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double
         if (e > err) err = e;
       }
       if (!finite) { status = GF_NONFINITE; break; }
+      err_prev = err_last;
+      err_last = err;
       if (err <= tol) { status = GF_SETTLED; break; }
       if (k == max_steps) break;
       arg[0] = x; arg[1] = xs; arg[2] = ctrl + r * nctrl; arg[3] = plant + r * nplant;
@@ -131,6 +135,13 @@ int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double
     }
     row[GF_COL_COST] = cost;
     row[GF_COL_IAC + 2 * nu] = (double)cold;
+    /* The settling time interpolated between the last two samples of the error
+     * (where it crossed tol), in place of the sampled one: J without the dt
+     * quantisation, for optimisers to rank candidates by (the reported cost is J). */
+    double ts_smooth = ts;
+    if (status == GF_SETTLED && steps > 0 && err_prev > err_last)
+      ts_smooth = ((double)(steps - 1) + (err_prev - tol) / (err_prev - err_last)) * dt;
+    row[GF_COL_IAC + 2 * nu + 1] = cost - ts + ts_smooth;
   }
   free(arg); free(res); free(iw); free(w); free(buf);
   return 0;
