@@ -337,12 +337,12 @@ def optimise(
             for i in active:
                 for k in range(min(settings.starts, g)):
                     owners.append(i)
-                    if rnd > 0 and k == 0:
-                        # A later round also searches again around the incumbent.
-                        seed = int(seeds[i]) * 1000 + 900 + rnd
-                        strategies.append(
-                            _cma(best_z[i], settings.sigma0, settings.popsize, seed, lo, hi)
-                        )
+                    if rnd > 0 and k < settings.starts // 2:
+                        # Later rounds search half around the incumbent, at shrinking
+                        # steps (its basin is rugged inside too), half from new points.
+                        seed = int(seeds[i]) * 1000 + 900 + 10 * rnd + k
+                        sigma = settings.sigma0 * 0.5**k
+                        strategies.append(_cma(best_z[i], sigma, settings.popsize, seed, lo, hi))
                     else:
                         strategies.append(next_search(i, settings.popsize))
             reported = 0
