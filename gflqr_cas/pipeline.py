@@ -68,6 +68,9 @@ def resolve_settings(
         raise ConfigError(f"unknown preset '{name}'; known: {', '.join(PRESETS)}")
     values = asdict(PRESETS[name])
     if previous:
+        # A resumed run is what it was; a setting its config.json predates has the
+        # value it had then (the dataclass default), not the preset's.
+        values = asdict(GASettings())
         values.update({k: previous[k] for k in values if k in previous})
     values.update({k: v for k, v in table.items() if k != "preset"})
     values.update({k: v for k, v in overrides.items() if v is not None})
@@ -222,6 +225,11 @@ def run_train_command(
         gbar.refresh()
 
     genome = Genome(shape, settings.symmetry)
+    if settings.symmetry != "none" and any(g != 0.0 for g in cfg.plant.gravity):
+        echo(
+            f"note: --symmetry {settings.symmetry} assumes mirror-image cases behave alike, "
+            "which gravity breaks; --symmetry none searches the full tree"
+        )
 
     def on_generation(state: GAState) -> None:
         ctrl = make_controller(

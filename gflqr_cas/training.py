@@ -84,11 +84,13 @@ class GASettings:
 
 
 PRESETS: dict[str, GASettings] = {
-    # The embedded quick run: about 3 minutes on a 2-core machine (plus the baseline
-    # on first use, about 2 minutes), and already
-    # below 1 (better than per-case optimal static LQR on average).
-    "quick": GASettings(pop_size=24, islands=4, generations=250),
-    # The paper's run: 112 chromosomes, 4 populations, 1,500 generations.
+    # The embedded quick run: about 3 minutes of GA on a 2-core machine (plus the
+    # baseline on first use), and already below 1 (better than per-case optimal
+    # static LQR on average). It searches mirror-symmetric trees: with 250
+    # generations the full 222-gene search is a lottery (1.08 and 0.91 for seeds 0
+    # and 1), the 116-gene odd-symmetric one is not (see docs/design.md).
+    "quick": GASettings(pop_size=24, islands=4, generations=250, symmetry="odd"),
+    # The paper's run: 112 chromosomes, 4 populations, 1,500 generations, full tree.
     "paper": GASettings(pop_size=112, islands=4, generations=1500),
 }
 

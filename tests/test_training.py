@@ -184,3 +184,17 @@ def test_polish_command_never_makes_a_controller_worse(straight_run, tmp_path, c
     assert after <= before
     data = json.loads(out.read_text())
     assert data["training"]["polish"]["scores"][0] == pytest.approx(before, abs=1e-4)
+
+
+def test_resume_of_a_run_that_predates_symmetry(tmp_path) -> None:
+    """A config.json without 'symmetry' (older runs) resumes as the full-tree run it was."""
+    import json
+
+    run, ref = tmp_path / "old", tmp_path / "ref"
+    assert _train(ref, 3, "--symmetry", "none") == 0
+    assert _train(run, 2, "--symmetry", "none") == 0
+    meta = json.loads((run / "config.json").read_text())
+    del meta["ga"]["symmetry"]
+    (run / "config.json").write_text(json.dumps(meta))
+    assert main(["train", "--resume", str(run), "--generations", "3"]) == 0
+    assert _history(run) == _history(ref)
