@@ -1,0 +1,72 @@
+"""How far below 1 can a tree get at all? Train one tree per case, on that case alone.
+
+Run by hand: ``python benchmarks/specialist.py [--every 4] [--generations 1000]``.
+For every ``--every``-th training case, the island GA trains a tree on that case only
+(4 islands of 32, seeded with the case's own optimal static LQR, which scores 1),
+and prints the ratio J / J_LQR* it reaches, beside a controller's ratio on the
+same case if ``--controller`` is given. A single tree for all 88 cases cannot beat
+these specialists on average (up to the GA's own shortfall), so their mean bounds
+what a full training can reach against this baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from gflqr_cas.artifacts import load_controller
+from gflqr_cas.baseline import compute_baseline
+from gflqr_cas.controller import gflqr_steps
+from gflqr_cas.dynamics import build_system
+from gflqr_cas.engine import Engine
+from gflqr_cas.fuzzy import TreeShape
+from gflqr_cas.scenarios import training_cases
+from gflqr_cas.training import Evaluator, GASettings, GeneticAlgorithm, seed_chromosomes
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--every", type=int, default=4, help="Train on every N-th case.")
+    ap.add_argument("--generations", type=int, default=1000)
+    ap.add_argument("--controller", help="A controller file to compare with, case by case.")
+    args = ap.parse_args()
+    system = build_system()
+    cases = training_cases()
+    base = compute_baseline(system, cases)
+    shape = TreeShape()
+    engine = Engine(gflqr_steps(system, shape), system.cfg.sim, system.tau_max)
+    general = None
+    if args.controller:
+        ctrl = load_controller(args.controller)
+        general = Evaluator(system, shape, cases, base, engine=engine).ratios(ctrl.genes)[0]
+    picked = list(range(0, len(cases), args.every))
+    best = []
+    for i in picked:
+        t0 = time.perf_counter()
+        one = replace(base, cost=base.cost[i : i + 1], log10_q=base.log10_q[i : i + 1])
+        evaluate = Evaluator(system, shape, [cases[i]], one, engine=engine)
+        settings = GASettings(
+            pop_size=32, islands=4, generations=args.generations, seed=i, symmetry="none"
+        )
+        ga = GeneticAlgorithm(shape, settings, evaluate, seeds=seed_chromosomes(shape, one, 1))
+        state = ga.initial_state()
+        while state.generation < settings.generations:
+            state = ga.step(state)
+        best.append(state.best_score)
+        beside = f"  controller {general[i]:.4f}" if general is not None else ""
+        print(
+            f"case {i:2d} {cases[i].label:<22} specialist {state.best_score:.4f}{beside}"
+            f"  ({time.perf_counter() - t0:.0f} s)",
+            flush=True,
+        )
+    line = f"mean over {len(picked)} cases: specialists {np.mean(best):.4f}"
+    if general is not None:
+        line += f", controller {np.mean(general[picked]):.4f}"
+    print(line)
+
+
+if __name__ == "__main__":
+    main()
