@@ -181,6 +181,22 @@ def per_case_table(
     return rows, base
 
 
+def _history_reference_note(run_dir: Path, base: Baseline) -> list[str]:
+    """Say so when the run trained against another baseline than the report's."""
+    saved = run_dir / "baseline.json"
+    if not saved.is_file():
+        return []
+    theirs = Baseline.from_json(json.loads(saved.read_text()))
+    if theirs.key == base.key:
+        return []
+    return [
+        "The history's scores are against the baseline the run trained with "
+        f"(mean J_LQR* = {theirs.cost.mean():.4f}); the other figures and tables use "
+        f"the current default baseline (mean J_LQR* = {base.cost.mean():.4f}).",
+        "",
+    ]
+
+
 def _md_table(rows: list[dict[str, Any]], keys: list[str]) -> str:
     out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     for r in rows:
@@ -204,7 +220,7 @@ def report_job(
     out.mkdir(parents=True, exist_ok=True)
     figs = figures_job(ctrl_path, out, run_dir=run_dir, robustness_dir=robustness_dir)
     ctrl, system = controller_and_system(ctrl_path)
-    rows, _base = per_case_table(system, ctrl)
+    rows, base = per_case_table(system, ctrl)
     ratios = np.array([r["ratio"] for r in rows])
     ours_rob: dict[str, Any] | None = None
     rob_text = ""
@@ -239,11 +255,17 @@ def report_job(
             )
         )
     training = ctrl.training
+    settings = training.get("settings", {})
     md = [
         "# GF-LQR report",
         "",
         f"Controller: `{ctrl_path}` (generation {training.get('generation', '?')}, "
-        f"{training.get('evaluations', '?')} chromosome evaluations).",
+        f"{training.get('evaluations', '?')} chromosome evaluations; GA settings "
+        + ", ".join(f"{k} {v}" for k, v in settings.items())
+        + ").",
+        "",
+        f"Reference: per-case optimal static LQR, mean J_LQR* = {base.cost.mean():.4f} "
+        f"(baseline `{base.key}`, budget up to {base.settings.budget:,} runs per case).",
         "",
         "## Ours against the paper",
         "",
@@ -260,6 +282,8 @@ def report_job(
     ):
         if name in figs:
             md += [f"## {title}", "", f"![{title}]({figs[name].name})", ""]
+        if name == "history" and name in figs:
+            md += _history_reference_note(run_dir, base)
     if rob_text:
         md += ["## Robustness statistics", "", "```", rob_text.rstrip(), "```", ""]
     keys = [

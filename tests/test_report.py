@@ -1,0 +1,60 @@
+"""The report job: headline against the paper, figures, per-case table, self-contained HTML."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from gflqr_cas import workflows
+from gflqr_cas.baseline import BaselineSettings, compute_baseline
+from gflqr_cas.cli import main
+
+# The report compares against the default 88-case baseline; a small budget keeps the
+# test fast (the report's logic does not depend on how good the reference is).
+CHEAP = replace(
+    BaselineSettings(), grid=3, starts=1, popsize=4, generations=2, polish_generations=1, rounds=0
+)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    run = tmp_path_factory.mktemp("run")
+    args = [
+        "train",
+        "--cases",
+        "3",
+        "--pop-size",
+        "4",
+        "--islands",
+        "2",
+        "--baseline-generations",
+        "3",
+        "--generations",
+        "2",
+        "--out",
+        str(run),
+    ]
+    assert main(args) == 0
+    return run
+
+
+def test_report_has_headline_figures_and_every_case(run_dir, tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(
+        workflows, "compute_baseline", lambda system, cases: compute_baseline(system, cases, CHEAP)
+    )
+    out = tmp_path / "report"
+    assert main(["report", str(run_dir), "-o", str(out)]) == 0
+    md = (out / "report.md").read_text()
+    assert "| mean J / J_LQR* (score) |" in md and "| 0.815 |" in md
+    assert "symmetry odd" in md  # the GA settings the controller was trained with
+    # The run trained on 3 cases with its own baseline: the report says so.
+    assert "against the baseline the run trained with" in md
+    table = [line for line in md.splitlines() if line.startswith("| ") and "->" in line]
+    assert len(table) == 88
+    for name in ("history.png", "surfaces.png", "comparison.png"):
+        assert (out / name).stat().st_size > 10_000
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 3
+    assert "<table>" in html
