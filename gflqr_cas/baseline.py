@@ -181,9 +181,19 @@ class Baseline:
         return "\n".join(lines)
 
 
+# Bumped whenever the optimiser changes what it computes for the same settings, so that
+# cached and shipped tables of an older algorithm are never mistaken for current ones.
+ALGORITHM_VERSION = 3
+
+# The table for the paper's arm and SPEC defaults, shipped so that a fresh install need
+# not spend minutes recomputing it; used only when its key is the one asked for.
+SHIPPED = "data/baseline_planar2dof.json"
+
+
 def baseline_key(system: System, cases: list[Case], settings: BaselineSettings) -> str:
-    """Cache key: model hash, settings, cases and optimiser settings."""
+    """Cache key: algorithm version, model hash, settings, cases and optimiser settings."""
     parts = [
+        f"baseline-v{ALGORITHM_VERSION}",
         system.arm.urdf_sha256,
         json.dumps(asdict(settings), sort_keys=True),
         json.dumps([[*c.x0.tolist(), *c.xstar.tolist()] for c in cases]),
@@ -404,6 +414,16 @@ def optimise(
     return best_z, best_j
 
 
+def shipped_baseline() -> Baseline | None:
+    """The baseline table shipped with the package (paper's arm, SPEC defaults), if any."""
+    from importlib import resources
+
+    ref = resources.files("gflqr_cas").joinpath(SHIPPED)
+    if not ref.is_file():
+        return None
+    return Baseline.from_json(json.loads(ref.read_text()))
+
+
 def compute_baseline(
     system: System,
     cases: list[Case] | None = None,
@@ -413,13 +433,22 @@ def compute_baseline(
     engine: Engine | None = None,
     progress: Progress | None = None,
 ) -> Baseline:
-    """Optimal static LQR for every case, from the on-disk cache when it is there."""
+    """Optimal static LQR for every case.
+
+    From the on-disk cache when it is there, else from the table shipped with the
+    package when its key matches (the paper's arm with SPEC defaults), else computed
+    and cached. ``cache=False`` always recomputes.
+    """
     cases = cases if cases is not None else training_cases(system.cfg.cases)
     settings = settings or BaselineSettings()
     key = baseline_key(system, cases, settings)
     path = cache_dir() / "baseline" / f"{key}.json"
     if cache and path.is_file():
         return Baseline.from_json(json.loads(path.read_text()))
+    if cache:
+        shipped = shipped_baseline()
+        if shipped is not None and shipped.key == key:
+            return shipped
     eng = engine or static_lqr_engine(system)
     z, _ = optimise(system, cases, settings, eng, progress)
     final = evaluate_static(eng, cases, z)

@@ -157,3 +157,34 @@ def test_cli_refuses_bad_settings(capsys) -> None:
     err = capsys.readouterr().err
     assert "grid must be a positive integer" in err
     assert "Traceback" not in err
+
+
+def test_shipped_baseline_is_the_current_default(system, engine) -> None:
+    """The table shipped in the package is what the default settings compute today.
+
+    Its key covers the algorithm version, the model, the settings and the cases, so
+    this fails when any of them changes without regenerating the table (run
+    ``gflqr-cas baseline --no-cache`` and copy the cache file to
+    ``models/baseline_planar2dof.json``). Its J are what its Q give.
+    """
+    shipped = bl.shipped_baseline()
+    assert shipped is not None
+    cases = training_cases()
+    assert shipped.key == baseline_key(system, cases, BaselineSettings())
+    assert shipped.settings == BaselineSettings()
+    assert shipped.labels == [c.label for c in cases]
+    again = evaluate_static(engine, cases, shipped.log10_q)
+    np.testing.assert_allclose(again.cost, shipped.cost, rtol=1e-12)
+    np.testing.assert_allclose(again.ts, shipped.ts, rtol=1e-12)
+    np.testing.assert_allclose(again.iac, shipped.iac, rtol=1e-12)
+    assert again.success.all() and shipped.success.all()
+
+
+@pytest.mark.slow
+def test_shipped_baseline_recomputes_exactly(system) -> None:
+    """Recomputing the default baseline from scratch gives the shipped table (minutes)."""
+    shipped = bl.shipped_baseline()
+    assert shipped is not None
+    fresh = compute_baseline(system, cache=False)
+    np.testing.assert_array_equal(fresh.log10_q, shipped.log10_q)
+    np.testing.assert_array_equal(fresh.cost, shipped.cost)
