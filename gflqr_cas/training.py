@@ -84,12 +84,13 @@ class GASettings:
 
 
 PRESETS: dict[str, GASettings] = {
-    # The embedded quick run: about 3 minutes of GA on a 2-core machine (plus the
-    # baseline on first use), and already below 1 (better than per-case optimal
-    # static LQR on average). It searches mirror-symmetric trees: with 250
-    # generations the full 222-gene search is a lottery (1.08 and 0.91 for seeds 0
-    # and 1), the 116-gene odd-symmetric one is not (see docs/design.md).
-    "quick": GASettings(pop_size=24, islands=4, generations=250, symmetry="odd"),
+    # The embedded quick run: about 8 minutes of GA on an idle 2-core machine (the
+    # baseline for the paper's arm ships with the package), and below 1 (better than
+    # per-case optimal static LQR on average). It searches mirror-symmetric trees:
+    # with few generations the full 222-gene search is a lottery (1.08 and 0.91 after
+    # 250 generations for seeds 0 and 1), the 116-gene odd-symmetric one less so; 250
+    # generations still gave 0.90, 0.91 and 0.997, hence 800 (see docs/design.md).
+    "quick": GASettings(pop_size=24, islands=4, generations=800, symmetry="odd"),
     # The paper's run: 112 chromosomes, 4 populations, 1,500 generations, full tree.
     "paper": GASettings(pop_size=112, islands=4, generations=1500),
 }
