@@ -216,6 +216,11 @@ class Engine:
         self.library_path = compile_library(source)
         self._load()
 
+    @property
+    def _ncol(self) -> int:
+        """Result columns: status, steps, Ts, J, IACs, torque variances, cold solves, J smooth."""
+        return _COL_IAC + 2 * self.nu + 2
+
     def _load(self) -> None:
         lib = ctypes.CDLL(str(self.library_path))
         fn = lib.gf_rollouts
@@ -240,6 +245,13 @@ class Engine:
         sizes = (ctypes.c_longlong * 6)()
         lib.gf_sizes(sizes)
         self.nx, self.nu, self.nctrl, self.nplant, self.nmem, self.naux = (int(s) for s in sizes)
+        lib.gf_columns.restype = ctypes.c_int
+        if lib.gf_columns() != self._ncol:
+            raise ToolchainError(
+                f"the engine library {self.library_path} writes {lib.gf_columns()} result "
+                f"columns, this gflqr_cas reads {self._ncol}: it was built from another "
+                "version; delete it to rebuild"
+            )
         self._lib = lib
         self._fn = fn
 
@@ -269,7 +281,7 @@ class Engine:
         xsa = self._check("xstar", xstar, self.nx, n)
         ca_ = self._check("ctrl", ctrl, self.nctrl, n)
         pa = self._check("plant", plant, self.nplant, n)
-        ncol = _COL_IAC + 2 * self.nu + 2
+        ncol = self._ncol
         out = np.zeros((n, ncol))
         ms = self.sim.max_steps
         nt = min(n_traj, n)

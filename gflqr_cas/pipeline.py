@@ -92,6 +92,7 @@ def summarise(
         "cases": len(ratios),
         "evaluations": state.evaluations,
         "wall_seconds": round(seconds, 1),
+        "training_seconds": round(state.seconds, 1),
         "paper_score": PAPER_SCORE,
         "paper_cases_below_one": PAPER_CASES_BELOW_ONE,
         "settings": asdict(settings),

@@ -124,6 +124,9 @@ class GAState:
     best_genes: np.ndarray
     best_score: float
     evaluations: int
+    # Wall time spent in generations, over every session of the run (checkpoints from
+    # before this field read the class default).
+    seconds: float = 0.0
 
 
 class Evaluator:
@@ -607,7 +610,9 @@ def run_training(
         while state.generation < settings.generations:
             if progress:
                 progress(state, settings)
+            t_gen = time.monotonic()
             state = ga.step(state)
+            state.seconds += time.monotonic() - t_gen
             save_checkpoint(state, run_dir)
             write_history(state, run_dir)
             if on_generation:

@@ -180,3 +180,12 @@ def test_gflqr_matches_reference_loop(system, tree, perturbed) -> None:
     if tree == "settling":
         batch = eng.run(x0, xs, ctrl, plant)
         assert batch.success.mean() > 0.5 and len(np.unique(batch.steps)) > 10
+
+
+def test_library_of_another_version_is_refused(system, lqr_setup, monkeypatch) -> None:
+    """A library whose rows are wider or narrower than Python reads is never run."""
+    _cases, _x0, _xs, _K, steps, eng = lqr_setup
+    wrong = eng._ncol + 1
+    monkeypatch.setattr(Engine, "_ncol", property(lambda self: wrong))
+    with pytest.raises(ToolchainError, match="built from another version"):
+        Engine(steps, system.cfg.sim, system.tau_max)

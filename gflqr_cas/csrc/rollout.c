@@ -42,6 +42,14 @@ int gf_sizes(casadi_int *out) {
   return 0;
 }
 
+/* Columns of a result row: the Python side checks this before it allocates rows, so
+ * a library built from another version of this file cannot write past them. */
+int gf_columns(void) {
+  casadi_int sz[6];
+  gf_sizes(sz);
+  return (int)(GF_COL_IAC + 2 * sz[1] + 2);
+}
+
 static casadi_int gf_max(casadi_int a, casadi_int b) { return a > b ? a : b; }
 
 int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double *ctrl,
@@ -52,7 +60,7 @@ int gf_rollouts(long n_runs, const double *x0, const double *xstar, const double
   gf_sizes(sz);
   const casadi_int nx = sz[0], nu = sz[1], nctrl = sz[2], nplant = sz[3], nmem = sz[4],
                    naux = sz[5];
-  const long ncol = GF_COL_IAC + 2 * nu + 2;
+  const long ncol = gf_columns();
   casadi_int na1, nr1, ni1, nw1, na2, nr2, ni2, nw2;
   cl_first_work(&na1, &nr1, &ni1, &nw1);
   cl_rest_work(&na2, &nr2, &ni2, &nw2);
