@@ -1,0 +1,31 @@
+"""The shipped controller: loads against the shipped model and scores what its summary says."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from gflqr_cas.artifacts import load_controller
+from gflqr_cas.baseline import compute_baseline
+from gflqr_cas.scenarios import training_cases
+from gflqr_cas.training import Evaluator
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def test_shipped_controller_scores_its_summary(system) -> None:
+    ctrl = load_controller(MODELS / "gflqr_planar2dof.json")
+    summary = json.loads((MODELS / "gflqr_planar2dof_training_summary.json").read_text())
+    shipped = summary["shipped"]
+    cases = training_cases()
+    base = compute_baseline(system, cases)  # the shipped table, by key
+    assert base.key == shipped["baseline_key"]
+    ratios = Evaluator(system, ctrl.shape, cases, base).ratios(ctrl.genes)[0]
+    assert float(ratios.mean()) == shipped["score"]
+    assert int(np.sum(ratios < 1)) == shipped["cases_below_one"]
+    # Better than per-case optimal static LQR on average, and it settles every case
+    # (an unsettled run costs at least t_max).
+    assert ratios.mean() < 1
+    assert np.all(ratios * base.cost < system.cfg.sim.t_max)
