@@ -79,7 +79,12 @@ def test_three_plus_resume_three_equals_six(straight, tmp_path, monkeypatch) -> 
 
 
 def test_killed_run_resumes(straight, tmp_path) -> None:
-    """SIGTERM mid-run leaves a valid checkpoint; resuming completes the same run."""
+    """SIGTERM mid-run leaves a valid checkpoint; resuming completes the same run.
+
+    The run is long (40 generations of a few milliseconds each) so that the signal,
+    sent once generation 2 is on disk, always lands before the end.
+    """
+    total = 40
     run = tmp_path / "killed"
     cmd = [
         sys.executable,
@@ -88,7 +93,7 @@ def test_killed_run_resumes(straight, tmp_path) -> None:
         "train",
         *SMALL,
         "--generations",
-        "6",
+        str(total),
         "--seed",
         "5",
         "--out",
@@ -99,7 +104,7 @@ def test_killed_run_resumes(straight, tmp_path) -> None:
     while time.monotonic() < deadline:
         if (run / "history.csv").is_file() and len(_history(run)) >= 3:
             break
-        time.sleep(0.05)
+        time.sleep(0.01)
     else:
         proc.kill()
         pytest.fail("the training run never reached generation 2")
@@ -108,9 +113,13 @@ def test_killed_run_resumes(straight, tmp_path) -> None:
     assert proc.returncode == 130, out.decode()
     assert b"resume with" in out
     done = len(_history(run)) - 1
-    assert done < 6
+    assert done < total
     assert main(["train", "--resume", str(run)]) == 0
-    assert _history(run) == straight
+    resumed = _history(run)
+    assert len(resumed) == total + 1
+    assert _train(tmp_path / "whole", total) == 0
+    assert resumed == _history(tmp_path / "whole")
+    assert resumed[: len(straight)] == straight
 
 
 @pytest.mark.skipif(os.environ.get("GFLQR_SKIP_DASK") == "1", reason="disabled by GFLQR_SKIP_DASK")
