@@ -84,7 +84,7 @@ class GASettings:
 
 
 PRESETS: dict[str, GASettings] = {
-    # The embedded quick run: about 8 minutes of GA on an idle 2-core machine (the
+    # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
     # baseline for the paper's arm ships with the package), and below 1 (better than
     # per-case optimal static LQR on average). It searches mirror-symmetric trees:
     # with few generations the full 222-gene search is a lottery (1.08 and 0.91 after
