@@ -255,7 +255,7 @@ def _run_strategies(
     idx = np.repeat(owners, reps)
     r = eng.run(x0[idx], xs[idx], 10.0 ** np.concatenate(asks), ones)
     pos = 0
-    rank = r.cost_smooth if smooth and r.cost_smooth is not None else r.cost
+    rank = r.cost_smooth if smooth else r.cost
     for strat, z, k, i in zip(strategies, asks, reps, owners, strict=True):
         c = r.cost[pos : pos + k]
         strat.tell(list(z), rank[pos : pos + k].tolist())

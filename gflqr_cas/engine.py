@@ -117,12 +117,12 @@ class BatchResult:
     iac: np.ndarray  # (n_runs, nu)
     tau_var: np.ndarray  # (n_runs, nu)
     cold_solves: np.ndarray  # (n_runs,) steps that used the cold law (step 0 and fallbacks)
+    # J with the settling time interpolated where the error crossed the tolerance (not
+    # quantised by dt): what optimisers rank by; ``cost`` is the SPEC's J.
+    cost_smooth: np.ndarray
     states: np.ndarray | None = None  # (n_traj, max_steps + 1, nx), NaN after the stop
     torques: np.ndarray | None = None  # (n_traj, max_steps, nu)
     aux: np.ndarray | None = None  # (n_traj, max_steps, naux)
-    # J with the settling time interpolated where the error crossed the tolerance (not
-    # quantised by dt): what optimisers rank by; ``cost`` is the SPEC's J.
-    cost_smooth: np.ndarray | None = None
 
     @property
     def success(self) -> np.ndarray:
@@ -158,14 +158,10 @@ def concat(results: Iterable[BatchResult]) -> BatchResult:
         iac=np.concatenate([p.iac for p in parts]),
         tau_var=np.concatenate([p.tau_var for p in parts]),
         cold_solves=np.concatenate([p.cold_solves for p in parts]),
+        cost_smooth=np.concatenate([p.cost_smooth for p in parts]),
         states=first.states,
         torques=first.torques,
         aux=first.aux,
-        cost_smooth=(
-            None
-            if any(p.cost_smooth is None for p in parts)
-            else np.concatenate([p.cost_smooth for p in parts if p.cost_smooth is not None])
-        ),
     )
 
 
@@ -317,10 +313,10 @@ class Engine:
             iac=out[:, _COL_IAC : _COL_IAC + nu].copy(),
             tau_var=out[:, _COL_IAC + nu : _COL_IAC + 2 * nu].copy(),
             cold_solves=out[:, _COL_IAC + 2 * nu].astype(np.int32),
+            cost_smooth=out[:, _COL_IAC + 2 * nu + 1].copy(),
             states=tx[:nt] if nt else None,
             torques=tt[:nt] if nt else None,
             aux=ta[:nt, :, : self.naux] if nt else None,
-            cost_smooth=out[:, _COL_IAC + 2 * nu + 1].copy(),
         )
 
     def run(

@@ -59,7 +59,6 @@ def test_smoothed_cost_interpolates_the_settling_time(system, lqr_setup) -> None
     _cases, x0, xs, K, _steps, eng = lqr_setup
     plant = np.ones((len(x0), 4))
     batch = eng.run(x0, xs, K, plant, n_traj=len(x0))
-    assert batch.cost_smooth is not None
     dt, tol = system.cfg.sim.dt, system.cfg.sim.tol
     for i in range(len(x0)):
         run = batch.run(i)
