@@ -34,6 +34,12 @@ from .fuzzy import TreeShape
 SYMMETRIES = ("none", "odd", "even")
 
 
+def check_symmetry(symmetry: str) -> None:
+    """Refuse a symmetry name that is not one of :data:`SYMMETRIES`."""
+    if symmetry not in SYMMETRIES:
+        raise ValueError(f"unknown symmetry '{symmetry}'; known: {', '.join(SYMMETRIES)}")
+
+
 @dataclass(frozen=True)
 class Genome:
     """A search space over a tree's chromosome: the full one or a mirror-symmetric part.
@@ -49,8 +55,7 @@ class Genome:
     fixed: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.symmetry not in SYMMETRIES:
-            raise ValueError(f"unknown symmetry '{self.symmetry}'; known: {', '.join(SYMMETRIES)}")
+        check_symmetry(self.symmetry)
         shape = self.shape
         n_full = shape.n_genes
         source = np.full(n_full, -1, dtype=np.int64)

@@ -151,9 +151,11 @@ def run_train_command(
         previous,
     )
     if previous is not None:
-        # Only the number of generations may change when a run goes on.
+        # Only the number of generations may change when a run goes on; a setting the
+        # run's config.json predates had its dataclass default, as in resolve_settings.
+        defaults = asdict(GASettings())
         for key in ("pop_size", "islands", "seed", "symmetry"):
-            was = previous.get(key, "none" if key == "symmetry" else None)
+            was = previous.get(key, defaults[key])
             if getattr(settings, key) != was:
                 raise ConfigError(
                     f"--resume continues the run as it was: its {key} is {was!r}, "

@@ -48,7 +48,7 @@ from .controller import gflqr_steps
 from .dynamics import System
 from .engine import BatchResult, Engine
 from .fuzzy import TreeShape, decode
-from .genome import SYMMETRIES, Genome
+from .genome import Genome, check_symmetry
 from .scenarios import Case, case_arrays
 
 if not hasattr(creator, "GflqrFitness"):
@@ -73,8 +73,7 @@ class GASettings:
     symmetry: str = "none"
 
     def __post_init__(self) -> None:
-        if self.symmetry not in SYMMETRIES:
-            raise ValueError(f"unknown symmetry '{self.symmetry}'; known: {', '.join(SYMMETRIES)}")
+        check_symmetry(self.symmetry)
         for name in ("pop_size", "islands", "generations"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
@@ -191,8 +190,8 @@ class GeneticAlgorithm:
     """Self-adaptive island GA over the tree's integer chromosome.
 
     It searches ``settings.symmetry``'s genome; ``evaluate`` and ``seeds`` are in full
-    chromosomes, and so is :meth:`full` of any searched one. ``GAState.best_genes``
-    holds the searched genes.
+    chromosomes. ``GAState.best_genes`` holds the searched genes
+    (``Genome.expand`` gives the full chromosome).
     """
 
     def __init__(
@@ -214,10 +213,6 @@ class GeneticAlgorithm:
         # Floor of the per-gene mutation rate: about one gene per child.
         self.rate_min = 1.0 / self.n_genes
         self.patience = 25
-
-    def full(self, genes: np.ndarray) -> np.ndarray:
-        """Full chromosomes (rows) of searched ones."""
-        return self.genome.expand(genes)
 
     def evaluate(self, genes: np.ndarray) -> np.ndarray:
         """Scores of searched chromosomes (rows)."""
