@@ -277,9 +277,10 @@ def _pool(
     )
     costs = res.cost.reshape(n, n)
     j = np.argmin(costs, axis=1)
-    better = costs[np.arange(n), j] < best_j
+    pooled = costs[np.arange(n), j]
+    better = pooled < best_j
     best_z[better] = best_z[j[better]].copy()
-    best_j[better] = costs[np.arange(n), j][better]
+    best_j[better] = pooled[better]
 
 
 def optimise(
@@ -377,15 +378,16 @@ def optimise(
                 if progress and done > reported:
                     reported = done
                     progress(rnd * settings.generations + done, total)
+            # 3. Pool the cases' winners after every round.
             if settings.pool:
                 _pool(eng, x0, xs, best_z, best_j)
-            # Another round only for the cases this one still improved: a smooth case
+            # 4. Another round only for the cases this one still improved: a smooth case
             # has converged, a rugged one (scattered basins) gets more searches.
             active = [i for i in active if best_j[i] < before[i] * (1 - settings.round_tol)]
             if not active:
                 break
 
-        # 4. Polish each case's winner locally, then pool again.
+        # 5. Polish each case's winner locally, then pool again.
         if settings.polish_generations:
             owners = list(range(n_cases))
             strategies = [
