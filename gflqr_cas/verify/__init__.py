@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +38,9 @@ class VerifySettings:
     spread: float = 0.1
     bid_cells: int = 24
     refine_depth: int = 4
-    roa: RoaSettings = RoaSettings()
-    falsifier: FalsifierSettings = FalsifierSettings()
+    bid_grid_targets: bool = True
+    roa: RoaSettings = field(default_factory=RoaSettings)
+    falsifier: FalsifierSettings = field(default_factory=FalsifierSettings)
 
 
 PRESETS: dict[str, VerifySettings] = {
@@ -49,10 +50,14 @@ PRESETS: dict[str, VerifySettings] = {
         grid_theta2=9,
         bid_cells=12,
         refine_depth=2,
+        bid_grid_targets=False,
         roa=RoaSettings(directions=16, fractions=(1.0,), bisections=5),
         falsifier=FalsifierSettings(budget=160, popsize=8),
     ),
 }
+
+
+_CASE_KEYS = ("start_deg", "target_deg", "plant", "j_gf", "j_lqr", "ratio", "failed")
 
 
 def _deg(x: np.ndarray) -> list[float]:
@@ -161,6 +166,7 @@ def verify_job(
                 "zero-error Q": local.q0.tolist(),
                 "unstable (target, plant) pairs": int(np.sum(rho >= 1.0)),
                 "Riccati residual (max)": local.care_residual,
+                "max |radius(RK4 step) - radius(exact ZOH)|, nominal, delay 0": local.rk4_rho_gap,
             },
         }
         if enforced and not holds:
@@ -170,7 +176,8 @@ def verify_job(
             )
 
     # -- 2. bid square -----------------------------------------------------------
-    bid_loops = linear.build_loops(system, train, plants, delays=(delay_deployed,))
+    bid_targets = np.vstack([train, grid]) if settings.bid_grid_targets else train
+    bid_loops = linear.build_loops(system, bid_targets, plants, delays=(delay_deployed,))
     bid = linear.bid_square(
         system,
         ctrl.shape,
@@ -189,7 +196,7 @@ def verify_job(
         "margin": float(1.0 - bid.worst["rho"]),
         "worst": bid.worst,
         "proves": (
-            f"for the {len(train)} training targets ({bid.targets_distinct} distinct "
+            f"for the {len(bid_targets)} targets ({bid.targets_distinct} distinct "
             f"linearisations), nominal and vertex plants, delay {delay_deployed}: every "
             f"frozen-Q loop with Q in a certified cell is Schur stable; certified area "
             f"≥ {bid.proven_area:.4%} of [−1, 1]² (small-gain bound per cell, Riccati "
@@ -200,9 +207,10 @@ def verify_job(
         ),
         "does_not_prove": "stability of the real loop, where Q changes with the bids every "
         "step and torques saturate (a frozen-Q loop is not the time-varying loop); "
-        "targets other than the training targets.",
+        "targets between the checked ones.",
         "summary": {
             "max sampled spectral radius": bid.worst["rho"],
+            "max sampled spectral radius per plant": bid.worst_by_plant,
             "certified area (lower bound)": bid.proven_area,
             "samples": bid.samples,
             "cells checked": bid.cells_checked,
@@ -222,9 +230,7 @@ def verify_job(
 
     # -- 3. region of attraction --------------------------------------------------
     eng = gflqr_engine(system, ctrl)
-    ra = roa.region_of_attraction(
-        system, ctrl, train, settings.roa, engine=eng, progress=progress
-    )
+    ra = roa.region_of_attraction(system, ctrl, train, settings.roa, engine=eng, progress=progress)
     rows = ra.rows()
     none_ok = [r["target_deg"] for r in rows if r["level"] <= 0]
     smallest = min(rows, key=lambda r: r["ball_radius"])
@@ -244,7 +250,9 @@ def verify_job(
             "runs": ra.runs,
             "smallest ball radius (rad, rad/s)": smallest["ball_radius"],
             "median ball radius": float(np.median([r["ball_radius"] for r in rows])),
-            "targets at the search cap (angle extent π)": int(sum(r["level_is_search_cap"] for r in rows)),
+            "targets at the search cap (angle extent π)": int(
+                sum(r["level_is_search_cap"] for r in rows)
+            ),
             "per target": rows,
         },
     }
@@ -280,11 +288,13 @@ def verify_job(
             "CMA-ES worst ratio": cm.case["ratio"],
             "random worst ratio": rnd.case["ratio"],
             "CMA-ES beats random": beats,
-            "note": "" if beats else "CMA-ES did not beat random sampling at this budget: "
+            "note": ""
+            if beats
+            else "CMA-ES did not beat random sampling at this budget: "
             "the landscape is flat or rugged at this resolution, or the budget is too small "
             "for the restarts to pay off.",
-            "CMA-ES case": {k: cm.case[k] for k in ("start_deg", "target_deg", "plant", "j_gf", "j_lqr")},
-            "random case": {k: rnd.case[k] for k in ("start_deg", "target_deg", "plant", "j_gf", "j_lqr")},
+            "CMA-ES case": {k: cm.case[k] for k in _CASE_KEYS},
+            "random case": {k: rnd.case[k] for k in _CASE_KEYS},
         },
     }
     if failed:
@@ -294,9 +304,7 @@ def verify_job(
             f"{c['target_deg']} deg, plant {c['plant']}"
         )
 
-    passed = all(
-        chk["status"] != "fails" for chk in checks.values() if chk["enforced"]
-    )
+    passed = all(chk["status"] != "fails" for chk in checks.values() if chk["enforced"])
     cert = {
         "schema": certificate.CERT_SCHEMA,
         "schema_version": 1,

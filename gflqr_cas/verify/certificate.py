@@ -69,7 +69,8 @@ def markdown(cert: dict[str, Any]) -> str:
     lines = [
         "# GF-LQR verification certificate",
         "",
-        f"Controller: `{cert['controller']}` (chromosome sha256 `{cert['chromosome_sha256'][:16]}…`), "
+        f"Controller: `{cert['controller']}` "
+        f"(chromosome sha256 `{cert['chromosome_sha256'][:16]}…`), "
         f"preset `{cert['preset']}`, {cert['elapsed_seconds']:.0f} s.",
         "",
         f"**Result: {'PASS' if cert['passed'] else 'FAIL'}**"
@@ -78,7 +79,7 @@ def markdown(cert: dict[str, Any]) -> str:
         "| check | status | enforced | margin | where |",
         "|---|---|---|---|---|",
     ]
-    for name, chk in c.items():
+    for chk in c.values():
         where = chk.get("worst", {})
         desc = ", ".join(f"{k} {_fmt(v)}" for k, v in where.items() if k != "rho")
         lines.append(

@@ -142,7 +142,15 @@ class SearchResult:
     trace: list[tuple[int, float]]
 
 
-def _case_record(problem: Problem, x0: np.ndarray, xs: np.ndarray, plant: np.ndarray, sc: dict[str, Any], i: int) -> dict[str, Any]:
+def _case_record(
+    problem: Problem,
+    x0: np.ndarray,
+    xs: np.ndarray,
+    plant: np.ndarray,
+    sc: dict[str, Any],
+    i: int,
+) -> dict[str, Any]:
+    """The JSON record of case ``i`` of a scored batch (what :func:`replay_case` reads)."""
     n = problem.system.n
     ctrl = problem.ctrl
     return {

@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
@@ -228,6 +229,26 @@ def linearize_many(system: System, xstars: np.ndarray, plant: np.ndarray) -> tup
     return A, B
 
 
+def rk4_discretisation(system: System, xstars: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians of the simulator's RK4 step at each target (nominal plant), ``(N, n, n)``.
+
+    The engine integrates with one RK4 step per control period, which matches the
+    exact ZOH map to ``O(dt⁵)``; this is the linearisation of what is simulated.
+    """
+    n = system.n
+    x = ca.SX.sym("x", 2 * n)
+    tau = ca.SX.sym("tau", n)
+    p = ca.DM(np.ones(2 * n))
+    xn = system.rk4(x, tau, p)
+    jac = ca.Function("rk4_jac", [x, tau], [ca.jacobian(xn, x), ca.jacobian(xn, tau)])
+    N = xstars.shape[0]
+    Ad, Bd = jac.map(N)(xstars.T, np.zeros((n, N)))
+    return (
+        np.asarray(Ad).reshape(2 * n, N, 2 * n).transpose(1, 0, 2),
+        np.asarray(Bd).reshape(2 * n, N, n).transpose(1, 0, 2),
+    )
+
+
 @dataclass
 class LoopSet:
     """Discretised plants of every (target, plant) pair, the nominal model's ``A, B``.
@@ -279,6 +300,7 @@ class LocalResult:
     rho: np.ndarray
     loops: LoopSet
     care_residual: float
+    rk4_rho_gap: float = 0.0
 
     def worst(self) -> dict[str, Any]:
         """Where the largest spectral radius is reached."""
@@ -302,7 +324,9 @@ def local_stability(system: System, shape: TreeShape, params: TreeParams, loops:
     for di, d in enumerate(loops.delays):
         M = loop_matrix(loops.Ad, loops.Bd, K[:, None], d)
         rho[:, :, di] = spectral_radius(M)
-    return LocalResult(q0, bids0, rho, loops, float(res.max()))
+    Ad4, Bd4 = rk4_discretisation(system, loops.xstars)
+    gap = np.abs(spectral_radius(Ad4 - Bd4 @ K) - rho[:, 0, loops.delays.index(0)])
+    return LocalResult(q0, bids0, rho, loops, float(res.max()), float(gap.max()))
 
 
 # ---------------------------------------------------------------------------
@@ -332,6 +356,7 @@ class BidSquareResult:
     care_residual: float = 0.0
     lipschitz_log10_q: list[float] = field(default_factory=list)
     targets_distinct: int = 0
+    worst_by_plant: dict[str, float] = field(default_factory=dict)
 
 
 def _cell_bounds(
@@ -532,6 +557,7 @@ def bid_square(
     max_res = 0.0
     groups = distinct_targets(loops)
     w0 = 2.0 / cells
+    by_plant: dict[str, float] = {}
 
     def where(t: int) -> list[float]:
         return [round(float(v), 6) for v in np.degrees(loops.xstars[t, :2])]
@@ -539,12 +565,15 @@ def bid_square(
     def note(rho: np.ndarray, b1: np.ndarray, b2: np.ndarray, t: int, p: int, d: int) -> None:
         nonlocal worst
         i = int(np.argmax(rho))
-        info = {"target_deg": where(t), "plant": plant_label(loops.plants[p]), "delay_steps": d}
+        label = plant_label(loops.plants[p])
+        info = {"target_deg": where(t), "plant": label, "delay_steps": d}
+        by_plant[label] = max(by_plant.get(label, -np.inf), float(rho.max()))
         if rho[i] > worst["rho"]:
             worst = {"rho": float(rho[i]), "bids": [float(b1[i]), float(b2[i])], **info}
         for k in np.flatnonzero(rho >= 1.0)[:3]:
             if len(unstable) < 20:
-                unstable.append({"rho": float(rho[k]), "bids": [float(b1[k]), float(b2[k])], **info})
+                bids = [float(b1[k]), float(b2[k])]
+                unstable.append({"rho": float(rho[k]), "bids": bids, **info})
 
     for gi, group in enumerate(groups):
         t = group[0]
@@ -599,4 +628,5 @@ def bid_square(
         care_residual=max_res,
         lipschitz_log10_q=lipschitz_log10_q(shape, params).tolist(),
         targets_distinct=len(groups),
+        worst_by_plant=by_plant,
     )
