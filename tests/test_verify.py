@@ -185,3 +185,19 @@ def test_atomic_write_refuses_a_symlink(tmp_path: Path) -> None:
     atomic_write(tmp_path / "new.json", "z")
     assert (tmp_path / "new.json").read_text() == "z"
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_roa_starts_lie_on_the_level_set() -> None:
+    from gflqr_cas.verify.roa import _starts, unit_directions
+
+    rng = np.random.default_rng(2)
+    G = rng.normal(size=(4, 4))
+    P = G @ G.T + 4 * np.eye(4)
+    xs = np.array([0.3, -0.2, 0.0, 0.0])
+    dirs = unit_directions(4, 12, seed=1)
+    np.testing.assert_allclose(np.abs(dirs[:8]).sum(axis=1), 1.0)  # the ± axes come first
+    x0 = _starts(P, xs, 2.5, dirs, (1.0, 0.5))
+    d = x0 - xs
+    v = np.einsum("bi,ij,bj->b", d, P, d)
+    np.testing.assert_allclose(v[:12], 2.5, rtol=1e-12)
+    np.testing.assert_allclose(v[12:], 2.5 * 0.25, rtol=1e-12)

@@ -17,10 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from ..artifacts import load_controller
-from ..dynamics import build_system
 from ..errors import ConfigError
 from ..scenarios import training_cases
+from ..workflows import controller_and_system
 from . import certificate, falsify, linear, roa
 from .falsify import FalsifierSettings, replay_case
 from .linear import Progress
@@ -112,8 +111,7 @@ def verify_job(
     else:
         settings, preset_name = preset, "custom"
     out = certificate.check_out_dir(Path(out_dir))
-    ctrl = load_controller(controller_path)
-    system = build_system(ctrl.config)
+    ctrl, system = controller_and_system(controller_path)
     delay_deployed = int(getattr(system.cfg.sim, "delay_steps", 0))
     if np.any(system.arm.gravity != 0):
         raise ConfigError(
@@ -176,8 +174,19 @@ def verify_job(
             )
 
     # -- 2. bid square -----------------------------------------------------------
-    bid_targets = np.vstack([train, grid]) if settings.bid_grid_targets else train
-    bid_loops = linear.build_loops(system, bid_targets, plants, delays=(delay_deployed,))
+    # The bid square reuses check 1's discretised plants (same targets, first rows
+    # training targets), at the deployed delay only.
+    n_bid = loops.xstars.shape[0] if settings.bid_grid_targets else train.shape[0]
+    bid_loops = linear.LoopSet(
+        loops.xstars[:n_bid],
+        plants,
+        loops.A[:n_bid],
+        loops.B[:n_bid],
+        loops.Ad[:n_bid],
+        loops.Bd[:n_bid],
+        (delay_deployed,),
+    )
+    bid_targets = bid_loops.xstars
     bid = linear.bid_square(
         system,
         ctrl.shape,
