@@ -74,14 +74,9 @@ def test_small_gain_certificate_agrees_with_a_frequency_sweep() -> None:
     D = np.broadcast_to(0.05 * np.eye(4), (len(M), 4, 4))
     th = np.linspace(0.0, np.pi, 3001)
     Dh = np.sqrt(0.05)
+    zI = np.exp(1j * th)[:, None, None] * np.eye(4)
     hinf = np.array(
-        [
-            max(
-                np.linalg.norm(Dh * np.linalg.solve(np.exp(1j * w) * np.eye(4) - m, Lm) * Dh, 2)
-                for w in th
-            )
-            for m in M
-        ]
+        [np.linalg.norm(Dh * np.linalg.solve(zI - m, Lm) * Dh, 2, axis=(1, 2)).max() for m in M]
     )
     cert = linear.small_gain_certified(M, Lm, np.eye(4), D)
     clear = np.abs(hinf - 1.0) > 1e-3  # the sweep is only accurate away from the threshold

@@ -232,9 +232,10 @@ def verify_job(
     if not holds:
         w = bid.worst
         failures.append(
-            f"frozen-Q loop unstable at target {w['target_deg']} deg, bids "
-            f"({w['bids'][0]:.4g}, {w['bids'][1]:.4g}), plant {w['plant']} "
-            f"(radius {w['rho']:.4g})"
+            f"frozen-Q loop unstable at target {w['target_deg']} deg (and the "
+            f"{w['targets_sharing_linearisation'] - 1} other targets with its linearisation), "
+            f"bids ({w['bids'][0]:.4g}, {w['bids'][1]:.4g}), Q diag "
+            f"{[float(f'{v:.4g}') for v in w['q']]}, plant {w['plant']} (radius {w['rho']:.4g})"
         )
 
     # -- 3. region of attraction --------------------------------------------------

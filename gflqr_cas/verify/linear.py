@@ -558,6 +558,7 @@ def bid_square(
     groups = distinct_targets(loops)
     w0 = 2.0 / cells
     by_plant: dict[str, float] = {}
+    group_size = {g[0]: len(g) for g in groups}
 
     def where(t: int) -> list[float]:
         return [round(float(v), 6) for v in np.degrees(loops.xstars[t, :2])]
@@ -569,7 +570,14 @@ def bid_square(
         info = {"target_deg": where(t), "plant": label, "delay_steps": d}
         by_plant[label] = max(by_plant.get(label, -np.inf), float(rho.max()))
         if rho[i] > worst["rho"]:
-            worst = {"rho": float(rho[i]), "bids": [float(b1[i]), float(b2[i])], **info}
+            q = q_from_s(params, layer2_s(shape, params, np.array(b1[i]), np.array(b2[i])))
+            worst = {
+                "rho": float(rho[i]),
+                "bids": [float(b1[i]), float(b2[i])],
+                "q": [float(v) for v in np.ravel(q)],
+                "targets_sharing_linearisation": group_size[t],
+                **info,
+            }
         for k in np.flatnonzero(rho >= 1.0)[:3]:
             if len(unstable) < 20:
                 bids = [float(b1[k]), float(b2[k])]
