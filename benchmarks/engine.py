@@ -29,7 +29,8 @@ from gflqr_cas.artifacts import load_controller
 from gflqr_cas.controller import gflqr_steps, lqr_gain, static_gain_steps
 from gflqr_cas.dynamics import build_system
 from gflqr_cas.engine import Engine
-from gflqr_cas.fuzzy import TreeShape, decode, random_genes, tree_outputs_numpy
+from gflqr_cas.fuzzy import TreeShape, tree_outputs_numpy
+from gflqr_cas.genome import decode, random_genes
 from gflqr_cas.scenarios import case_arrays, training_cases
 
 

@@ -20,7 +20,8 @@ import numpy as np
 from .config import Config, config_from_dict
 from .dynamics import System
 from .errors import ArtifactError, ConfigError
-from .fuzzy import TreeParams, TreeShape, decode
+from .fuzzy import TreeParams, TreeShape
+from .genome import decode, n_genes
 
 SCHEMA = "gflqr-cas/controller"
 SCHEMA_VERSION = 1
@@ -148,9 +149,9 @@ def load_controller(path: str | Path, system: System | None = None) -> TrainedCo
     except (TypeError, ValueError) as exc:
         raise ArtifactError(f"{where}: bad tree_shape: {exc}") from exc
     genes_raw = _require(data, "chromosome", list, where)
-    if len(genes_raw) != shape.n_genes:
+    if len(genes_raw) != n_genes(shape):
         raise ArtifactError(
-            f"{where}: chromosome has {len(genes_raw)} genes; the tree shape needs {shape.n_genes}"
+            f"{where}: chromosome has {len(genes_raw)} genes; the tree shape needs {n_genes(shape)}"
         )
     try:
         params = decode(shape, np.asarray(genes_raw))

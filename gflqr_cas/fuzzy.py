@@ -1,8 +1,8 @@
-"""The Genetic Fuzzy Tree (GFT) of the GF-LQR controller.
+"""The Genetic Fuzzy Tree (GFT) of the GF-LQR controller: its structure and evaluation.
 
 The tree schedules the diagonal of the LQR state weight ``Q`` from the tracking
-errors of a two-joint arm. It is a cascade of zero-order Takagi–Sugeno–Kang
-(TSK) systems with product AND and weighted-average output:
+errors of the arm. It is a cascade of zero-order Takagi–Sugeno–Kang (TSK)
+systems with product AND and weighted-average output:
 
 * **Layer 1** — one *bid* system per joint ``i``. Inputs ``e_i / E`` and
   ``ė_i / V`` (``e = x* − x`` is target minus measured angle, ``ė = −θ̇`` its time
@@ -10,12 +10,21 @@ errors of a two-joint arm. It is a cascade of zero-order Takagi–Sugeno–Kang
   ``bid_mfs²`` rules; output: the bid in ``[−1, 1]``.
 * **Layer 2** — one system per ``q_j`` (``j = 1 … 2·n_joints``). Inputs
   ``(bid1, bid2)``, ``q_mfs`` functions each, ``q_mfs²`` rules; output
-  ``s_j ∈ [0, 1]``, mapped to ``q_j = 10^(lo_j + (hi_j − lo_j)·s_j)``.
+  ``s_j ∈ [0, 1]``, mapped to ``q_j = 10^(lo_j + (hi_j − lo_j)·s_j)``. Because a
+  layer-2 system takes exactly two bids, a tree has two joints
+  (:class:`TreeShape` says so in one place); every count and name below is
+  derived from ``n_joints``.
 
 Membership functions are fixed: ``n`` triangles evenly spaced on ``[−1, 1]``
 (centres ``c_k = −1 + 2k/(n−1)``), neighbours crossing at 0.5, the outer ones
 shoulders; inputs are clipped to ``[−1, 1]``. What the genetic algorithm trains
-is every rule consequent and the ``log10`` output bounds ``[lo_j, hi_j]``.
+is every rule consequent and the ``log10`` output bounds ``[lo_j, hi_j]``; how
+those are written as integer genes is :mod:`gflqr_cas.genome`'s.
+
+One TSK system is evaluated by :func:`tsk2` (CasADi, for the compiled laws) and
+by :func:`tsk2_numpy` (numpy, for references, traces and figures); the whole
+tree by :func:`tree_outputs` and :func:`tree_outputs_numpy`, which are built on
+them.
 
 Conventions used throughout this module
 ---------------------------------------
@@ -24,16 +33,11 @@ Rule order
     ``r = i*n + j`` is "IF in1 is MF_i AND in2 is MF_j" (row-major over the
     ``n × n`` grid, input 1 slow, input 2 fast).
 Flat parameter vector (what the compiled engine and the FMU receive)
-    ``[ bid1 rules 0…, bid2 rules 0…,  q1 rules 0…, …, q4 rules 0…,
-    lo1, hi1, lo2, hi2, lo3, hi3, lo4, hi4 ]`` — i.e.
+    ``[ bid1 rules 0…, …, bid{n} rules 0…,  q1 rules 0…, …, q{2n} rules 0…,
+    lo1, hi1, …, lo{2n}, hi{2n} ]`` for ``n = n_joints`` — i.e.
     ``concat(bid_consequents.ravel(), q_consequents.ravel(), log10_bounds.ravel())``
-    with C (row-major) ravel. Names are given by :meth:`TreeShape.param_names`.
-Chromosome
-    One integer gene per flat parameter, in the same order. Consequent genes
-    index ``L`` evenly spaced levels (``numpy.linspace``) over the system's output
-    range; bound genes index ``bound_grid`` points over
-    ``[log10_min, log10_max]``. The two bound genes of ``q_j`` are decoded in
-    sorted order, so any pair of grid points is a valid ``[lo_j, hi_j]``.
+    with C (row-major) ravel. Names are given by :meth:`TreeShape.param_names`;
+    the chromosome (:mod:`gflqr_cas.genome`) has one gene per entry, in this order.
 Normalisation
     Because the triangles form a partition of unity and AND is the product, the
     firing strengths of a system sum to 1 in exact arithmetic, so the
@@ -58,29 +62,25 @@ __all__ = [
     "RuleFiring",
     "TreeParams",
     "TreeShape",
-    "decode",
-    "encode",
     "firing_strengths",
     "format_tree",
-    "level_values",
     "membership",
     "membership_numpy",
     "mf_centres",
     "mf_labels",
-    "random_genes",
     "strongest_rules",
     "tree_function",
     "tree_outputs",
     "tree_outputs_numpy",
     "tsk2",
+    "tsk2_numpy",
 ]
 
 FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 _LN10 = math.log(10.0)
 
-# Output ranges of the two kinds of system (fixed by the SPEC, not trained).
+# Output ranges of the two kinds of system (docs/conventions.md §5; not trained).
 BID_RANGE: tuple[float, float] = (-1.0, 1.0)
 S_RANGE: tuple[float, float] = (0.0, 1.0)
 
@@ -249,22 +249,6 @@ class TreeShape:
         return self.n_bid_params + self.n_q_params + self.n_bound_params
 
     @property
-    def n_genes(self) -> int:
-        """Length of the chromosome (one gene per flat parameter)."""
-        return self.n_params
-
-    @property
-    def gene_cardinality(self) -> IntArray:
-        """Per-gene number of allowed values; gene ``k`` lies in ``[0, card[k])``."""
-        return np.concatenate(
-            [
-                np.full(self.n_bid_params, self.n_bid_levels, dtype=np.int64),
-                np.full(self.n_q_params, self.n_q_levels, dtype=np.int64),
-                np.full(self.n_bound_params, int(self.bound_grid), dtype=np.int64),
-            ]
-        )
-
-    @property
     def param_slices(self) -> dict[str, slice]:
         """Slices of the flat vector: ``'bid'``, ``'q'`` and ``'bounds'``."""
         a = self.n_bid_params
@@ -285,44 +269,6 @@ class TreeShape:
         for j in range(self.n_q):
             names += [f"q{j + 1}_log10_lo", f"q{j + 1}_log10_hi"]
         return names
-
-    # -- value grids -------------------------------------------------------
-
-    @property
-    def bid_level_values(self) -> FloatArray:
-        """The values a bid consequent gene can decode to."""
-        return level_values(*BID_RANGE, self.n_bid_levels)
-
-    @property
-    def q_level_values(self) -> FloatArray:
-        """The values a Q consequent gene can decode to."""
-        return level_values(*S_RANGE, self.n_q_levels)
-
-    @property
-    def bound_values(self) -> FloatArray:
-        """The ``log10`` values a bound gene can decode to."""
-        return level_values(float(self.log10_min), float(self.log10_max), int(self.bound_grid))
-
-
-def level_values(lo: float, hi: float, n: int) -> FloatArray:
-    """Evenly spaced grid used for genes: ``numpy.linspace(lo, hi, n)``.
-
-    ``linspace`` returns both end points exactly, so decoded values never leave
-    the allowed range through rounding.
-
-    Parameters
-    ----------
-    lo, hi : float
-        End points.
-    n : int
-        Number of points (>= 2).
-
-    Returns
-    -------
-    numpy.ndarray
-        Shape ``(n,)``.
-    """
-    return np.linspace(float(lo), float(hi), int(n))
 
 
 # ---------------------------------------------------------------------------
@@ -489,167 +435,6 @@ class TreeParams:
 
 
 # ---------------------------------------------------------------------------
-# Chromosome
-# ---------------------------------------------------------------------------
-
-
-def _gene_name(shape: TreeShape, k: int) -> str:
-    sl = shape.param_slices
-    if k < sl["bid"].stop:
-        i, r = divmod(k, shape.bid_rules)
-        return f"bid{i + 1} consequent, rule {r}"
-    if k < sl["q"].stop:
-        j, r = divmod(k - sl["q"].start, shape.q_rules)
-        return f"q{j + 1} consequent, rule {r}"
-    j, which = divmod(k - sl["bounds"].start, 2)
-    return f"q{j + 1} log10 bound {'ab'[which]}"
-
-
-def _fmt_value(v: object) -> str:
-    # Show 3.0 from a float chromosome as 3, so messages read the same for
-    # int and float genes; anything else as Python would print it.
-    if isinstance(v, float) and math.isfinite(v) and v == int(v):
-        return str(int(v))
-    return repr(v)
-
-
-def _check_genes(shape: TreeShape, genes: ArrayLike) -> IntArray:
-    g = np.asarray(genes)
-    if g.ndim != 1:
-        raise ValueError(f"genes must be a 1-D sequence, got an array of shape {g.shape}")
-    if g.shape[0] != shape.n_genes:
-        raise ValueError(f"expected {shape.n_genes} genes for this TreeShape, got {g.shape[0]}")
-    if g.dtype.kind not in "iuf":
-        raise ValueError(f"genes must be integers, got dtype {g.dtype}")
-    card = shape.gene_cardinality
-    # Integral floats (e.g. 3.0 from a float-typed GA library) are accepted;
-    # anything with a fractional part, nan or inf is not. Vectorised because
-    # the GA decodes whole populations; the loop below only builds a message.
-    gf = g.astype(np.float64)
-    with np.errstate(invalid="ignore"):
-        not_int = ~np.isfinite(gf) | (gf != np.floor(gf))
-        out_of_range = ~not_int & ((gf < 0) | (gf >= card))
-    bad = not_int | out_of_range
-    if bad.any():
-        k = int(np.argmax(bad))
-        what = "is not an integer" if not_int[k] else "is out of range"
-        raise ValueError(
-            f"gene {k} ({_gene_name(shape, k)}) = {_fmt_value(g[k].item())} {what}; "
-            f"allowed integers 0..{card[k] - 1}"
-        )
-    return gf.astype(np.int64)
-
-
-def decode(shape: TreeShape, genes: ArrayLike) -> TreeParams:
-    """Decode a chromosome into tree parameters.
-
-    Parameters
-    ----------
-    shape : TreeShape
-        The tree structure.
-    genes : array_like of int, shape (shape.n_genes,)
-        Gene ``k`` must be an integer in ``[0, shape.gene_cardinality[k])``.
-        Order: as the flat parameter vector (see module docstring).
-
-    Returns
-    -------
-    TreeParams
-        Consequents are grid levels; each Q bound pair is sorted so that
-        ``lo_j <= hi_j``.
-
-    Raises
-    ------
-    ValueError
-        For a wrong length or a gene that is negative, too large or not an
-        integer; the message names the gene index and the allowed range.
-    """
-    g = _check_genes(shape, genes)
-    sl = shape.param_slices
-    bid = shape.bid_level_values[g[sl["bid"]]].reshape(shape.n_joints, shape.bid_rules)
-    q = shape.q_level_values[g[sl["q"]]].reshape(shape.n_q, shape.q_rules)
-    # Sorting the pair (rather than refusing lo > hi) keeps every chromosome
-    # valid, so crossover and mutation never produce a dead individual.
-    bounds = np.sort(shape.bound_values[g[sl["bounds"]]].reshape(shape.n_q, 2), axis=1)
-    return TreeParams(bid_consequents=bid, q_consequents=q, log10_bounds=bounds)
-
-
-def _grid_index(values: FloatArray, grid: FloatArray, name: str, grid_desc: str) -> IntArray:
-    span = float(grid[-1] - grid[0])
-    idx = np.rint((values - grid[0]) / span * (grid.size - 1)).astype(np.int64)
-    idx = np.clip(idx, 0, grid.size - 1)
-    tol = 1e-9 * max(1.0, abs(span))
-    bad = np.argwhere(np.abs(grid[idx] - values) > tol)
-    if bad.size:
-        pos = tuple(int(v) for v in bad[0])
-        where = ", ".join(str(p) for p in pos)
-        raise ValueError(f"{name}[{where}] = {float(values[pos])!r} is not on the {grid_desc}")
-    return idx
-
-
-def encode(shape: TreeShape, params: TreeParams) -> IntArray:
-    """Encode tree parameters into a chromosome (inverse of :func:`decode`).
-
-    Parameters
-    ----------
-    shape : TreeShape
-        The tree structure.
-    params : TreeParams
-        Values must lie on the gene grids (within ``1e-9`` of a grid point).
-
-    Returns
-    -------
-    numpy.ndarray of int64, shape (shape.n_genes,)
-        The canonical chromosome: each bound pair is written as
-        ``(gene(lo), gene(hi))``, so ``decode(encode(p)) == p`` and
-        ``encode(decode(g)) == g`` whenever ``g``'s bound pairs are ordered.
-
-    Raises
-    ------
-    ValueError
-        If ``params`` does not fit ``shape`` or a value is off-grid (the message
-        names the value).
-    """
-    params.validate(shape)
-    g_bid = _grid_index(
-        params.bid_consequents,
-        shape.bid_level_values,
-        "bid_consequents",
-        f"{shape.n_bid_levels}-level bid grid over [-1, 1]",
-    )
-    g_q = _grid_index(
-        params.q_consequents,
-        shape.q_level_values,
-        "q_consequents",
-        f"{shape.n_q_levels}-level Q grid over [0, 1]",
-    )
-    g_b = _grid_index(
-        params.log10_bounds,
-        shape.bound_values,
-        "log10_bounds",
-        f"{shape.bound_grid}-point bound grid over [{shape.log10_min}, {shape.log10_max}]",
-    )
-    return np.concatenate([g_bid.ravel(), g_q.ravel(), g_b.ravel()]).astype(np.int64)
-
-
-def random_genes(shape: TreeShape, rng: np.random.Generator | int | None = None) -> IntArray:
-    """Draw a uniformly random chromosome.
-
-    Parameters
-    ----------
-    shape : TreeShape
-        The tree structure.
-    rng : numpy.random.Generator, int or None
-        Generator or seed (passed to ``numpy.random.default_rng``).
-
-    Returns
-    -------
-    numpy.ndarray of int64, shape (shape.n_genes,)
-    """
-    gen = np.random.default_rng(rng)
-    return gen.integers(0, shape.gene_cardinality, dtype=np.int64)
-
-
-# ---------------------------------------------------------------------------
 # Membership functions and labels
 # ---------------------------------------------------------------------------
 
@@ -795,8 +580,11 @@ def tsk2(in1: Any, in2: Any, n: int, consequents: Any) -> Any:
         c = ca.DM(np.asarray(c, dtype=np.float64).reshape(-1))
     if c.numel() != n * n:
         raise ValueError(f"tsk2 with n={n} needs {n * n} consequents, got {c.numel()}")
-    mu1 = membership(in1, n)
-    mu2 = membership(in2, n)
+    return _tsk_ca(membership(in1, n), membership(in2, n), n, c)
+
+
+def _tsk_ca(mu1: Any, mu2: Any, n: int, c: Any) -> Any:
+    """The CasADi TSK formula, from both inputs' memberships (see :func:`tsk2`)."""
     cmat = ca.reshape(c, n, n)  # column-major: cmat[j, i] = c[i*n + j]
     return ca.dot(mu2, ca.mtimes(cmat, mu1))
 
@@ -839,7 +627,7 @@ def tree_outputs(shape: TreeShape, e: Any, edot: Any, pvec: Any) -> tuple[Any, A
     ``q_j``. Inputs must be finite: a NaN error is clipped to a boundary by the
     ``fmin``/``fmax`` semantics instead of propagating (see :func:`membership`).
     The parameter vector is used as given; validate it beforehand with
-    :meth:`TreeParams.from_vector` if it does not come from :func:`decode`.
+    :meth:`TreeParams.from_vector` if it does not come from :func:`gflqr_cas.genome.decode`.
     """
     e = _as_column(e, shape.n_joints, "e")
     edot = _as_column(edot, shape.n_joints, "edot")
@@ -861,7 +649,7 @@ def tree_outputs(shape: TreeShape, e: Any, edot: Any, pvec: Any) -> tuple[Any, A
     q_list = []
     for j in range(shape.n_q):
         c = p[sl["q"].start + j * qr : sl["q"].start + (j + 1) * qr]
-        s_j = ca.dot(mu2, ca.mtimes(ca.reshape(c, nq, nq), mu1))
+        s_j = _tsk_ca(mu1, mu2, nq, c)
         lo = p[sl["bounds"].start + 2 * j]
         hi = p[sl["bounds"].start + 2 * j + 1]
         s_list.append(s_j)
@@ -909,10 +697,14 @@ def _flat_params(shape: TreeShape, params: TreeParams | ArrayLike) -> FloatArray
     return p
 
 
-def _system_numpy(
+def _tsk_numpy(
     m1: FloatArray, m2: FloatArray, c: FloatArray, n: int
 ) -> tuple[FloatArray, FloatArray]:
-    """Firing strengths and output of one TSK system, rule by rule."""
+    """Firing strengths and output of one TSK system from its inputs' memberships.
+
+    Rule by rule (``w_r = m1_i m2_j``, output ``Σ_r w_r c_r``), unlike the matrix form
+    of :func:`tsk2`, so that the two cross-check each other.
+    """
     batch = np.broadcast_shapes(m1.shape[:-1], m2.shape[:-1])
     w = np.empty((*batch, n * n))
     out = np.zeros(np.broadcast_shapes(batch, c.shape[:-1]))
@@ -922,6 +714,37 @@ def _system_numpy(
             w[..., r] = m1[..., i] * m2[..., j]
             out = out + w[..., r] * c[..., r]
     return w, out
+
+
+def tsk2_numpy(in1: ArrayLike, in2: ArrayLike, n: int, consequents: ArrayLike) -> FloatArray:
+    """Numpy twin of :func:`tsk2`, vectorised.
+
+    Parameters
+    ----------
+    in1, in2 : array_like
+        Normalised inputs of broadcastable shapes (clipped to ``[-1, 1]`` inside).
+    n : int
+        Membership functions per input (>= 2).
+    consequents : array_like, shape (..., n²)
+        Rule ``r = i*n + j`` has output ``consequents[..., r]``; leading dimensions
+        (one rule base per sample) broadcast against those of the inputs.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``Σ_r w_r c_r`` with ``w_{i*n+j} = mu1_i · mu2_j``, of the broadcast shape.
+
+    Raises
+    ------
+    ValueError
+        If ``consequents`` does not hold ``n²`` values per rule base.
+    """
+    _check_mfs(n)
+    c = np.asarray(consequents, dtype=np.float64)
+    if c.ndim == 0 or c.shape[-1] != n * n:
+        raise ValueError(f"tsk2_numpy with n={n} needs {n * n} consequents, got shape {c.shape}")
+    _, out = _tsk_numpy(membership_numpy(in1, n), membership_numpy(in2, n), c, n)
+    return out
 
 
 def _forward_numpy(
@@ -944,7 +767,7 @@ def _forward_numpy(
     for i in range(shape.n_joints):
         m1 = membership_numpy(ea[..., i] / shape.error_scale, shape.bid_mfs)
         m2 = membership_numpy(ed[..., i] / shape.rate_scale, shape.bid_mfs)
-        w, out = _system_numpy(m1, m2, pb[..., i, :], shape.bid_mfs)
+        w, out = _tsk_numpy(m1, m2, pb[..., i, :], shape.bid_mfs)
         weights[f"bid{i + 1}"] = w
         bids.append(out)
     m1 = membership_numpy(bids[0], shape.q_mfs)
@@ -952,7 +775,7 @@ def _forward_numpy(
     s_list = []
     q_list = []
     for j in range(shape.n_q):
-        w, s_j = _system_numpy(m1, m2, pq[..., j, :], shape.q_mfs)
+        w, s_j = _tsk_numpy(m1, m2, pq[..., j, :], shape.q_mfs)
         weights[f"q{j + 1}"] = w
         lo = pbounds[..., j, 0]
         hi = pbounds[..., j, 1]
@@ -1111,7 +934,7 @@ class RuleFiring(NamedTuple):
     Attributes
     ----------
     system : str
-        ``'bid1'``, ``'bid2'``, ``'q1'`` … ``'q4'``.
+        ``'bid1'`` … ``'bid{n}'``, ``'q1'`` … ``'q{2n}'`` (``n = n_joints``).
     rule : int
         Rule index ``r = i*n + j``.
     strength : float
@@ -1146,7 +969,7 @@ def firing_strengths(
     Returns
     -------
     dict of str to numpy.ndarray
-        ``'bid1'``, ``'bid2'``: shape ``(..., bid_mfs²)``; ``'q1'`` … ``'q4'``:
+        ``'bid1'`` … ``'bid{n}'``: shape ``(..., bid_mfs²)``; ``'q1'`` … ``'q{2n}'``:
         shape ``(..., q_mfs²)`` (the Q systems share inputs, so their weights
         are equal). Each system's weights sum to 1 (to rounding).
     """

@@ -1,8 +1,26 @@
-"""What the genetic algorithm searches: the tree's chromosome, optionally mirror-symmetric.
+"""What the genetic algorithm searches: the tree's chromosome and its symmetric subspaces.
 
+:mod:`gflqr_cas.fuzzy` owns the tree (its structure, membership functions, TSK
+evaluation and text form); this module owns how a tree is written as integers.
+
+The chromosome
+--------------
+One integer gene per entry of the tree's flat parameter vector
+(:meth:`~gflqr_cas.fuzzy.TreeShape.param_names`), in the same order. Consequent genes
+index ``L`` evenly spaced levels (:func:`level_values`, i.e. ``numpy.linspace``) over
+the system's output range (``[-1, 1]`` for a bid, ``[0, 1]`` for a Q system); ``L`` is
+the shape's ``bid_levels`` / ``q_levels`` (default: the number of membership
+functions). Bound genes index ``bound_grid`` points over ``[log10_min, log10_max]``.
+The two bound genes of ``q_j`` are decoded in sorted order, so any pair of grid points
+is a valid ``[lo_j, hi_j]`` and every chromosome is a valid tree. The level counts and
+the bound grid are fields of :class:`~gflqr_cas.fuzzy.TreeShape` because a controller
+file records them with the rest of the shape; everything computed from them is here.
+
+Symmetric search spaces
+-----------------------
 The arm's dynamics and a diagonal LQR law are unchanged by the mirror map
 ``x → −x`` (every angle and rate negated): ``M(θ2)`` is even, the Coriolis terms are
-odd, and ``Q = diag(q)`` is the same on both sides. So the 88 training cases come in
+odd, and ``Q = diag(q)`` is the same on both sides. So the training cases come in
 mirror-image pairs (``(0,0)→(a,b)`` is the mirror of ``(180,0)→(180−a,−b)`` after a
 shift of joint 1, which the dynamics ignore), and a tree whose ``Q(x)`` equals
 ``Q(−x)`` treats both cases of a pair alike. Two families of trees have that
@@ -17,7 +35,7 @@ property, and each cuts the search space:
     Bids are even, ``bid(−e, −ė) = bid(e, ė)``; the Q systems stay free
     (2·5 + 196 + 8 = 214 genes).
 ``none``
-    The full chromosome of SPEC §5 (the default).
+    The full chromosome of ``docs/conventions.md §5`` (the default).
 
 Whatever the GA searched, :meth:`Genome.expand` returns the full chromosome, so a
 trained controller is an ordinary tree in the controller-file format.
@@ -25,11 +43,265 @@ trained controller is an ordinary tree in the controller-file format.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-from .fuzzy import TreeShape
+from .fuzzy import BID_RANGE, S_RANGE, TreeParams, TreeShape
+
+__all__ = [
+    "SYMMETRIES",
+    "Genome",
+    "bid_level_values",
+    "bound_values",
+    "check_symmetry",
+    "decode",
+    "encode",
+    "gene_cardinality",
+    "level_values",
+    "n_genes",
+    "q_level_values",
+    "random_genes",
+]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+# ---------------------------------------------------------------------------
+# Gene grids
+# ---------------------------------------------------------------------------
+
+
+def level_values(lo: float, hi: float, n: int) -> FloatArray:
+    """Evenly spaced grid used for genes: ``numpy.linspace(lo, hi, n)``.
+
+    ``linspace`` returns both end points exactly, so decoded values never leave
+    the allowed range through rounding.
+
+    Parameters
+    ----------
+    lo, hi : float
+        End points.
+    n : int
+        Number of points (>= 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(n,)``.
+    """
+    return np.linspace(float(lo), float(hi), int(n))
+
+
+def bid_level_values(shape: TreeShape) -> FloatArray:
+    """The values a bid consequent gene can decode to (``n_bid_levels`` over ``[-1, 1]``)."""
+    return level_values(*BID_RANGE, shape.n_bid_levels)
+
+
+def q_level_values(shape: TreeShape) -> FloatArray:
+    """The values a Q consequent gene can decode to (``n_q_levels`` over ``[0, 1]``)."""
+    return level_values(*S_RANGE, shape.n_q_levels)
+
+
+def bound_values(shape: TreeShape) -> FloatArray:
+    """The ``log10`` values a bound gene can decode to (``bound_grid`` points)."""
+    return level_values(float(shape.log10_min), float(shape.log10_max), int(shape.bound_grid))
+
+
+def n_genes(shape: TreeShape) -> int:
+    """Length of the full chromosome: one gene per flat parameter."""
+    return shape.n_params
+
+
+def gene_cardinality(shape: TreeShape) -> IntArray:
+    """Per-gene number of allowed values of the full chromosome.
+
+    Parameters
+    ----------
+    shape : TreeShape
+        The tree structure.
+
+    Returns
+    -------
+    numpy.ndarray of int64, shape (n_genes(shape),)
+        Gene ``k`` lies in ``[0, card[k])``.
+    """
+    return np.concatenate(
+        [
+            np.full(shape.n_bid_params, shape.n_bid_levels, dtype=np.int64),
+            np.full(shape.n_q_params, shape.n_q_levels, dtype=np.int64),
+            np.full(shape.n_bound_params, int(shape.bound_grid), dtype=np.int64),
+        ]
+    )
+
+
+# ---------------------------------------------------------------------------
+# Codec
+# ---------------------------------------------------------------------------
+
+
+def _gene_name(shape: TreeShape, k: int) -> str:
+    sl = shape.param_slices
+    if k < sl["bid"].stop:
+        i, r = divmod(k, shape.bid_rules)
+        return f"bid{i + 1} consequent, rule {r}"
+    if k < sl["q"].stop:
+        j, r = divmod(k - sl["q"].start, shape.q_rules)
+        return f"q{j + 1} consequent, rule {r}"
+    j, which = divmod(k - sl["bounds"].start, 2)
+    return f"q{j + 1} log10 bound {'ab'[which]}"
+
+
+def _fmt_value(v: object) -> str:
+    # Show 3.0 from a float chromosome as 3, so messages read the same for
+    # int and float genes; anything else as Python would print it.
+    if isinstance(v, float) and math.isfinite(v) and v == int(v):
+        return str(int(v))
+    return repr(v)
+
+
+def _check_genes(shape: TreeShape, genes: ArrayLike) -> IntArray:
+    g = np.asarray(genes)
+    if g.ndim != 1:
+        raise ValueError(f"genes must be a 1-D sequence, got an array of shape {g.shape}")
+    if g.shape[0] != n_genes(shape):
+        raise ValueError(f"expected {n_genes(shape)} genes for this TreeShape, got {g.shape[0]}")
+    if g.dtype.kind not in "iuf":
+        raise ValueError(f"genes must be integers, got dtype {g.dtype}")
+    card = gene_cardinality(shape)
+    # Integral floats (e.g. 3.0 from a float-typed GA library) are accepted;
+    # anything with a fractional part, nan or inf is not. Vectorised because
+    # the GA decodes whole populations; the loop below only builds a message.
+    gf = g.astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        not_int = ~np.isfinite(gf) | (gf != np.floor(gf))
+        out_of_range = ~not_int & ((gf < 0) | (gf >= card))
+    bad = not_int | out_of_range
+    if bad.any():
+        k = int(np.argmax(bad))
+        what = "is not an integer" if not_int[k] else "is out of range"
+        raise ValueError(
+            f"gene {k} ({_gene_name(shape, k)}) = {_fmt_value(g[k].item())} {what}; "
+            f"allowed integers 0..{card[k] - 1}"
+        )
+    return gf.astype(np.int64)
+
+
+def decode(shape: TreeShape, genes: ArrayLike) -> TreeParams:
+    """Decode a chromosome into tree parameters.
+
+    Parameters
+    ----------
+    shape : TreeShape
+        The tree structure.
+    genes : array_like of int, shape (n_genes(shape),)
+        Gene ``k`` must be an integer in ``[0, gene_cardinality(shape)[k])``.
+        Order: as the flat parameter vector (see the module docstring).
+
+    Returns
+    -------
+    TreeParams
+        Consequents are grid levels; each Q bound pair is sorted so that
+        ``lo_j <= hi_j``.
+
+    Raises
+    ------
+    ValueError
+        For a wrong length or a gene that is negative, too large or not an
+        integer; the message names the gene index and the allowed range.
+    """
+    g = _check_genes(shape, genes)
+    sl = shape.param_slices
+    bid = bid_level_values(shape)[g[sl["bid"]]].reshape(shape.n_joints, shape.bid_rules)
+    q = q_level_values(shape)[g[sl["q"]]].reshape(shape.n_q, shape.q_rules)
+    # Sorting the pair (rather than refusing lo > hi) keeps every chromosome
+    # valid, so crossover and mutation never produce a dead individual.
+    bounds = np.sort(bound_values(shape)[g[sl["bounds"]]].reshape(shape.n_q, 2), axis=1)
+    return TreeParams(bid_consequents=bid, q_consequents=q, log10_bounds=bounds)
+
+
+def _grid_index(values: FloatArray, grid: FloatArray, name: str, grid_desc: str) -> IntArray:
+    span = float(grid[-1] - grid[0])
+    idx = np.rint((values - grid[0]) / span * (grid.size - 1)).astype(np.int64)
+    idx = np.clip(idx, 0, grid.size - 1)
+    tol = 1e-9 * max(1.0, abs(span))
+    bad = np.argwhere(np.abs(grid[idx] - values) > tol)
+    if bad.size:
+        pos = tuple(int(v) for v in bad[0])
+        where = ", ".join(str(p) for p in pos)
+        raise ValueError(f"{name}[{where}] = {float(values[pos])!r} is not on the {grid_desc}")
+    return idx
+
+
+def encode(shape: TreeShape, params: TreeParams) -> IntArray:
+    """Encode tree parameters into a chromosome (inverse of :func:`decode`).
+
+    Parameters
+    ----------
+    shape : TreeShape
+        The tree structure.
+    params : TreeParams
+        Values must lie on the gene grids (within ``1e-9`` of a grid point).
+
+    Returns
+    -------
+    numpy.ndarray of int64, shape (n_genes(shape),)
+        The canonical chromosome: each bound pair is written as
+        ``(gene(lo), gene(hi))``, so ``decode(encode(p)) == p`` and
+        ``encode(decode(g)) == g`` whenever ``g``'s bound pairs are ordered.
+
+    Raises
+    ------
+    ValueError
+        If ``params`` does not fit ``shape`` or a value is off-grid (the message
+        names the value).
+    """
+    params.validate(shape)
+    g_bid = _grid_index(
+        params.bid_consequents,
+        bid_level_values(shape),
+        "bid_consequents",
+        f"{shape.n_bid_levels}-level bid grid over [-1, 1]",
+    )
+    g_q = _grid_index(
+        params.q_consequents,
+        q_level_values(shape),
+        "q_consequents",
+        f"{shape.n_q_levels}-level Q grid over [0, 1]",
+    )
+    g_b = _grid_index(
+        params.log10_bounds,
+        bound_values(shape),
+        "log10_bounds",
+        f"{shape.bound_grid}-point bound grid over [{shape.log10_min}, {shape.log10_max}]",
+    )
+    return np.concatenate([g_bid.ravel(), g_q.ravel(), g_b.ravel()]).astype(np.int64)
+
+
+def random_genes(shape: TreeShape, rng: np.random.Generator | int | None = None) -> IntArray:
+    """Draw a uniformly random chromosome.
+
+    Parameters
+    ----------
+    shape : TreeShape
+        The tree structure.
+    rng : numpy.random.Generator, int or None
+        Generator or seed (passed to ``numpy.random.default_rng``).
+
+    Returns
+    -------
+    numpy.ndarray of int64, shape (n_genes(shape),)
+    """
+    gen = np.random.default_rng(rng)
+    return gen.integers(0, gene_cardinality(shape), dtype=np.int64)
+
+
+# ---------------------------------------------------------------------------
+# Symmetric search spaces
+# ---------------------------------------------------------------------------
 
 SYMMETRIES = ("none", "odd", "even")
 
@@ -57,7 +329,7 @@ class Genome:
     def __post_init__(self) -> None:
         check_symmetry(self.symmetry)
         shape = self.shape
-        n_full = shape.n_genes
+        n_full = n_genes(shape)
         source = np.full(n_full, -1, dtype=np.int64)
         flip = np.zeros(n_full, dtype=bool)
         fixed = np.full(n_full, -1, dtype=np.int64)
@@ -117,7 +389,7 @@ class Genome:
     def gene_cardinality(self) -> np.ndarray:
         """Allowed values per searched gene: ``0 .. card − 1``."""
         card = np.zeros(self.n_genes, dtype=np.int64)
-        full = self.shape.gene_cardinality
+        full = gene_cardinality(self.shape)
         used = self.source >= 0
         card[self.source[used]] = full[used]
         return card
@@ -129,7 +401,7 @@ class Genome:
             raise ValueError(f"expected {self.n_genes} genes per chromosome, got {g.shape[1]}")
         if self.symmetry == "none":
             return g.copy()
-        card = self.shape.gene_cardinality
+        card = gene_cardinality(self.shape)
         src = np.where(self.source >= 0, self.source, 0)
         out = g[:, src]
         out = np.where(self.flip, card - 1 - out, out)

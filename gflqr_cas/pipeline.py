@@ -24,7 +24,7 @@ from .config import Config
 from .dynamics import build_system
 from .errors import ConfigError
 from .fuzzy import TreeShape
-from .genome import Genome
+from .genome import Genome, n_genes
 from .scenarios import training_cases
 from .training import (
     PRESETS,
@@ -317,7 +317,7 @@ def polish_command(
         cases = cases[:n_cases]
     base = compute_baseline(system, cases)
     evaluator = Evaluator(system, ctrl.shape, cases, base)
-    bar = progress_bar(sweeps * ctrl.shape.n_genes, "polish (genes tried)")
+    bar = progress_bar(sweeps * n_genes(ctrl.shape), "polish (genes tried)")
 
     def progress(done: int, total: int, score: float) -> None:
         bar.total = total

@@ -26,7 +26,7 @@ import numpy as np
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 from numpy.typing import ArrayLike, NDArray
 
-from .fuzzy import TreeParams, TreeShape, membership_numpy, mf_centres, mf_labels
+from .fuzzy import TreeParams, TreeShape, mf_centres, mf_labels, tsk2_numpy
 from .rollout import RolloutResult
 
 FloatArray = NDArray[np.float64]
@@ -118,18 +118,6 @@ def plot_trajectories(
 _Q_MEANING = (r"$\theta_1$", r"$\theta_2$", r"$\dot\theta_1$", r"$\dot\theta_2$")
 
 
-def _tsk_grid(x: FloatArray, y: FloatArray, consequents: FloatArray, n: int) -> FloatArray:
-    """Output of one two-input zero-order TSK system over a grid (product AND).
-
-    Rule ``r = i*n + j`` is "input 1 is MF_i AND input 2 is MF_j" (fuzzy module
-    convention); the memberships form a partition of unity, so no normalisation.
-    """
-    m1 = membership_numpy(x, n)  # (..., n)
-    m2 = membership_numpy(y, n)
-    c = np.asarray(consequents, dtype=np.float64).reshape(n, n)
-    return np.asarray(np.einsum("...i,ij,...j->...", m1, c, m2))
-
-
 def fis_surface(
     shape: TreeShape, params: TreeParams, system: str, points: int = 201
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -161,12 +149,12 @@ def fis_surface(
         i = int(system[3:]) - 1
         if not 0 <= i < shape.n_joints:
             raise ValueError(f"no system '{system}' in a tree with {shape.n_joints} joints")
-        z = _tsk_grid(xx, yy, params.bid_consequents[i], shape.bid_mfs)
+        z = tsk2_numpy(xx, yy, shape.bid_mfs, params.bid_consequents[i])
     elif system.startswith("q"):
         j = int(system[1:]) - 1
         if not 0 <= j < shape.n_q:
             raise ValueError(f"no system '{system}' in a tree with {shape.n_q} Q systems")
-        s = _tsk_grid(xx, yy, params.q_consequents[j], shape.q_mfs)
+        s = tsk2_numpy(xx, yy, shape.q_mfs, params.q_consequents[j])
         lo, hi = params.log10_bounds[j]
         z = lo + (hi - lo) * s
     else:

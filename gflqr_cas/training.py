@@ -47,8 +47,8 @@ from .baseline import Baseline
 from .controller import gflqr_steps
 from .dynamics import System
 from .engine import BatchResult, Engine
-from .fuzzy import TreeShape, decode
-from .genome import Genome, check_symmetry
+from .fuzzy import TreeShape
+from .genome import Genome, check_symmetry, decode, gene_cardinality
 from .scenarios import Case, case_arrays
 
 if not hasattr(creator, "GflqrFitness"):
@@ -533,9 +533,10 @@ def seed_chromosomes(shape: TreeShape, baseline: Baseline, count: int) -> np.nda
     a quantile of the per-case optimal ``log10 q``; the GA then learns where to depart
     from constant weights. Bids start at zero.
     """
-    from .fuzzy import TreeParams, encode
+    from .fuzzy import TreeParams
+    from .genome import bid_level_values, bound_values, encode, q_level_values
 
-    grid = shape.bound_values
+    grid = bound_values(shape)
     out = []
     quantiles = np.linspace(0.2, 0.8, max(count, 1))
     for qt in quantiles[:count]:
@@ -544,8 +545,8 @@ def seed_chromosomes(shape: TreeShape, baseline: Baseline, count: int) -> np.nda
         hi = np.clip(centre + 1.0, shape.log10_min, shape.log10_max)
         lo_g = grid[np.abs(grid[:, None] - lo[None, :]).argmin(axis=0)]
         hi_g = grid[np.abs(grid[:, None] - hi[None, :]).argmin(axis=0)]
-        bid_levels = shape.bid_level_values
-        q_levels = shape.q_level_values
+        bid_levels = bid_level_values(shape)
+        q_levels = q_level_values(shape)
         params = TreeParams(
             bid_consequents=np.full(
                 (shape.n_joints, shape.bid_rules), bid_levels[len(bid_levels) // 2]
@@ -649,7 +650,7 @@ def local_search(
     after each sweep.
     """
     rng = np.random.default_rng(seed)
-    card = shape.gene_cardinality
+    card = gene_cardinality(shape)
     bound_start = shape.param_slices["bounds"].start
     best = np.array(genes, dtype=np.int64).copy()
     best_score = float(evaluate(best[None, :])[0])

@@ -149,7 +149,7 @@ def _settling_tree(system):
         settings=None,  # type: ignore[arg-type]
         key="",
     )
-    from gflqr_cas.fuzzy import decode
+    from gflqr_cas.genome import decode
 
     genes = seed_chromosomes(shape, fake, 1)[0]
     genes[:18] = np.arange(18) % 3  # bids vary with the errors: Q changes along a run
@@ -160,7 +160,8 @@ def _settling_tree(system):
 @pytest.mark.parametrize("perturbed", [False, True], ids=["nominal", "perturbed"])
 def test_gflqr_matches_reference_loop(system, tree, perturbed) -> None:
     from gflqr_cas.controller import gflqr_steps
-    from gflqr_cas.fuzzy import TreeShape, decode, random_genes
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import decode, random_genes
 
     if tree == "settling":
         shape, vec = _settling_tree(system)

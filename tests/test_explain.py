@@ -33,7 +33,8 @@ from gflqr_cas.explain import (
     trace_columns,
     write_trace,
 )
-from gflqr_cas.fuzzy import TreeShape, decode, format_tree, strongest_rules, tree_outputs_numpy
+from gflqr_cas.fuzzy import TreeShape, format_tree, strongest_rules, tree_outputs_numpy
+from gflqr_cas.genome import bound_values, decode
 
 DATA = Path(__file__).parent / "data" / "explain"
 UPDATE_GOLDEN = os.environ.get("GFLQR_UPDATE_GOLDEN", "") not in ("", "0")
@@ -82,7 +83,7 @@ def _trace_genes(shape: TreeShape) -> np.ndarray:
     sl = shape.param_slices
     n = shape.q_mfs
     g[sl["q"]] = np.array([i for _ in range(shape.n_q) for i in range(n) for _j in range(n)])
-    grid = shape.bound_values
+    grid = bound_values(shape)
     bounds = []
     for lo in (2.0, 2.0, 0.0, 0.0):
         bounds += [int(np.argmin(np.abs(grid - lo))), int(np.argmin(np.abs(grid - lo - 0.5)))]

@@ -25,7 +25,8 @@ from gflqr_cas.config import Config, PlantConfig
 from gflqr_cas.controller import StepFunctions, gflqr_steps, static_gain_steps
 from gflqr_cas.dynamics import System, build_system
 from gflqr_cas.engine import Engine
-from gflqr_cas.fuzzy import TreeParams, TreeShape, encode
+from gflqr_cas.fuzzy import TreeParams, TreeShape
+from gflqr_cas.genome import bid_level_values, encode, q_level_values
 from gflqr_cas.rollout import Status
 from gflqr_cas.scenarios import case_arrays, parameter_draws, training_cases
 
@@ -63,8 +64,8 @@ def gf_controller(system: System) -> TrainedController:
     shape = TreeShape()
     rng = np.random.default_rng(5)
     params = TreeParams(
-        bid_consequents=rng.choice(shape.bid_level_values, size=(2, shape.bid_rules)),
-        q_consequents=rng.choice(shape.q_level_values, size=(4, shape.q_rules)),
+        bid_consequents=rng.choice(bid_level_values(shape), size=(2, shape.bid_rules)),
+        q_consequents=rng.choice(q_level_values(shape), size=(4, shape.q_rules)),
         log10_bounds=np.array([[1.5, 2.5], [1.5, 2.5], [-0.5, 0.5], [-0.5, 0.5]]),
     )
     return make_controller(system, shape, encode(shape, params))

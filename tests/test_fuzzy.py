@@ -25,21 +25,20 @@ from gflqr_cas import fuzzy
 from gflqr_cas.fuzzy import (
     TreeParams,
     TreeShape,
-    decode,
-    encode,
     firing_strengths,
     format_tree,
     membership,
     membership_numpy,
     mf_centres,
     mf_labels,
-    random_genes,
     strongest_rules,
     tree_function,
     tree_outputs,
     tree_outputs_numpy,
     tsk2,
+    tsk2_numpy,
 )
+from gflqr_cas.genome import bound_values, decode, encode, gene_cardinality, n_genes, random_genes
 
 DATA = Path(__file__).parent / "data"
 UPDATE_GOLDEN = os.environ.get("GFLQR_UPDATE_GOLDEN", "") not in ("", "0")
@@ -59,7 +58,7 @@ def _fixed_genes(shape: TreeShape) -> np.ndarray:
     """
     x = 12345
     genes = []
-    for card in shape.gene_cardinality:
+    for card in gene_cardinality(shape):
         x = (1103515245 * x + 12345) % 2**31
         genes.append((x >> 16) % int(card))
     return np.array(genes, dtype=np.int64)
@@ -165,6 +164,30 @@ def test_tsk2_constant_consequents(n: int) -> None:
         np.testing.assert_allclose(out, c, rtol=0, atol=1e-15)
 
 
+@pytest.mark.parametrize("n", [2, 3, 5, 7])
+def test_tsk2_numpy_equals_casadi_tsk2(n: int, rng: np.random.Generator) -> None:
+    # Inputs beyond [-1, 1] exercise the clipping; the two evaluate the same sum in a
+    # different order (matrix form vs rule by rule), so they agree to a few ulp of an
+    # output in [-1, 1] (1e-14), not bit for bit.
+    m = 400
+    x = rng.uniform(-1.5, 1.5, size=(2, m))
+    c = rng.uniform(-1.0, 1.0, size=(m, n * n))
+    a, b = ca.SX.sym("a"), ca.SX.sym("b")
+    cs = ca.SX.sym("c", n * n)
+    f = ca.Function("t", [a, b, cs], [tsk2(a, b, n, cs)]).map(m)
+    want = np.array(f(x[0:1], x[1:2], c.T)).ravel()
+    got = tsk2_numpy(x[0], x[1], n, c)  # one rule base per sample
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+    # One shared rule base broadcasts over a grid of inputs.
+    xx, yy = np.meshgrid(x[0, :20], x[1, :20])
+    got = tsk2_numpy(xx, yy, n, c[0])
+    g = ca.Function("t", [a, b], [tsk2(a, b, n, c[0])]).map(400)
+    want = np.array(g(xx.reshape(1, -1), yy.reshape(1, -1))).reshape(xx.shape)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+    with pytest.raises(ValueError, match=f"needs {n * n} consequents"):
+        tsk2_numpy(0.0, 0.0, n, np.zeros(n * n + 1))
+
+
 def test_tree_constant_consequents() -> None:
     rng = np.random.default_rng(1)
     sh = DEFAULT
@@ -188,7 +211,7 @@ def test_tree_constant_consequents() -> None:
 
 def _hand_genes(shape: TreeShape) -> np.ndarray:
     """Chromosome for the hand computation in test_hand_computed_outputs."""
-    g = np.zeros(shape.n_genes, dtype=np.int64)
+    g = np.zeros(n_genes(shape), dtype=np.int64)
     nb, nq = shape.bid_rules, shape.q_rules
     # Bid levels are [-1, 0, 1] -> gene = value + 1. Rules that do not fire at
     # the chosen state are set to +1 so that a wrong rule index would show.
@@ -421,13 +444,13 @@ def test_batched_numpy_broadcasts() -> None:
 
 def test_default_sizes() -> None:
     sh = DEFAULT
-    assert sh.n_genes == 222 == 18 + 196 + 8
+    assert n_genes(sh) == 222 == 18 + 196 + 8
     assert sh.n_params == 222
     assert (sh.n_bid_params, sh.n_q_params, sh.n_bound_params) == (18, 196, 8)
-    card = sh.gene_cardinality
+    card = gene_cardinality(sh)
     assert card.dtype == np.int64 and card.shape == (222,)
     assert np.all(card[:18] == 3) and np.all(card[18:214] == 7) and np.all(card[214:] == 81)
-    np.testing.assert_allclose(sh.bound_values[[0, 1, 40, 80]], [-2.0, -1.9, 2.0, 6.0])
+    np.testing.assert_allclose(bound_values(sh)[[0, 1, 40, 80]], [-2.0, -1.9, 2.0, 6.0])
     names = sh.param_names()
     assert len(names) == 222 and len(set(names)) == 222
     assert names[0] == "bid1_c0" and names[9] == "bid2_c0" and names[18] == "q1_c0"
@@ -445,9 +468,9 @@ def test_default_sizes() -> None:
 def test_other_shape_sizes(kwargs: dict, n_bid: int, n_q: int, cards: tuple) -> None:
     sh = TreeShape(**kwargs)
     assert sh.n_bid_params == n_bid and sh.n_q_params == n_q
-    assert sh.n_genes == sh.n_params == n_bid + n_q + 8
-    card = sh.gene_cardinality
-    assert card.shape == (sh.n_genes,)
+    assert n_genes(sh) == sh.n_params == n_bid + n_q + 8
+    card = gene_cardinality(sh)
+    assert card.shape == (n_genes(sh),)
     assert set(card[:n_bid]) == {cards[0]}
     assert set(card[n_bid : n_bid + n_q]) == {cards[1]}
     assert set(card[n_bid + n_q :]) == {cards[2]}
@@ -507,12 +530,12 @@ def test_encode_decode_round_trip() -> None:
 
 def test_decode_orders_bounds_and_is_always_valid() -> None:
     sh = DEFAULT
-    card = sh.gene_cardinality
-    for g in (np.zeros(sh.n_genes, dtype=int), card - 1, _fixed_genes(sh)):
+    card = gene_cardinality(sh)
+    for g in (np.zeros(n_genes(sh), dtype=int), card - 1, _fixed_genes(sh)):
         p = decode(sh, g)
         p.validate(sh)
         assert np.all(p.log10_bounds[:, 0] <= p.log10_bounds[:, 1])
-    g = np.zeros(sh.n_genes, dtype=int)
+    g = np.zeros(n_genes(sh), dtype=int)
     g[-8:] = [80, 0, 5, 5, 0, 80, 60, 20]
     np.testing.assert_allclose(
         decode(sh, g).log10_bounds,
@@ -617,8 +640,8 @@ def test_random_genes_reproducible_and_in_range() -> None:
     b = random_genes(sh, 9)
     np.testing.assert_array_equal(a, b)
     many = np.stack([random_genes(sh, s) for s in range(200)])
-    assert np.all(many >= 0) and np.all(many < sh.gene_cardinality)
-    assert np.all(many.max(axis=0) == sh.gene_cardinality - 1)  # every top value reached
+    assert np.all(many >= 0) and np.all(many < gene_cardinality(sh))
+    assert np.all(many.max(axis=0) == gene_cardinality(sh) - 1)  # every top value reached
 
 
 # ---------------------------------------------------------------------------

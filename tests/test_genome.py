@@ -8,23 +8,29 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gflqr_cas import genome
 from gflqr_cas.cli import main
 from gflqr_cas.controller import gflqr_steps
 from gflqr_cas.engine import Engine
-from gflqr_cas.fuzzy import TreeShape, decode, random_genes, tree_outputs_numpy
-from gflqr_cas.genome import Genome
+from gflqr_cas.fuzzy import TreeShape, tree_outputs_numpy
+from gflqr_cas.genome import Genome, decode, gene_cardinality, n_genes, random_genes
 from gflqr_cas.scenarios import case_arrays, training_cases
 
 SHAPE = TreeShape()
 
 
+def test_public_api_listed() -> None:
+    for name in genome.__all__:
+        assert hasattr(genome, name), name
+
+
 def test_full_genome_is_the_chromosome(rng) -> None:
     g = Genome(SHAPE)
-    assert g.n_genes == SHAPE.n_genes == 222
-    np.testing.assert_array_equal(g.gene_cardinality, SHAPE.gene_cardinality)
+    assert g.n_genes == n_genes(SHAPE) == 222
+    np.testing.assert_array_equal(g.gene_cardinality, gene_cardinality(SHAPE))
     genes = np.array([random_genes(SHAPE, rng) for _ in range(5)])
     np.testing.assert_array_equal(g.expand(genes), genes)
-    # Same draws as fuzzy.random_genes, so runs without symmetry are unchanged.
+    # Same draws as genome.random_genes, so runs without symmetry are unchanged.
     np.testing.assert_array_equal(
         g.random(np.random.default_rng(3)), random_genes(SHAPE, np.random.default_rng(3))
     )

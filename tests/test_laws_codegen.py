@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from gflqr_cas.controller import gflqr_steps, static_q_steps
-from gflqr_cas.fuzzy import TreeShape, decode, random_genes
+from gflqr_cas.fuzzy import TreeShape
+from gflqr_cas.genome import decode, random_genes
 from gflqr_cas.scenarios import training_cases
 
 GCC = shutil.which("gcc") or shutil.which("cc")

@@ -16,7 +16,8 @@ import pytest
 from helpers import fixed_genes
 
 from gflqr_cas import plots
-from gflqr_cas.fuzzy import TreeShape, decode, tree_outputs_numpy
+from gflqr_cas.fuzzy import TreeShape, membership_numpy, tree_outputs_numpy, tsk2_numpy
+from gflqr_cas.genome import decode
 from gflqr_cas.rollout import RolloutResult, Status
 
 SHAPE = TreeShape()
@@ -103,7 +104,7 @@ def test_q_surfaces_are_the_trees_log10_q(rng: np.random.Generator) -> None:
     edot = rng.uniform(-4, 4, (200, 2))
     bids, _s, q = tree_outputs_numpy(SHAPE, params, e, edot)
     for j in range(4):
-        got = plots._tsk_grid(bids[:, 0], bids[:, 1], params.q_consequents[j], SHAPE.q_mfs)
+        got = tsk2_numpy(bids[:, 0], bids[:, 1], SHAPE.q_mfs, params.q_consequents[j])
         lo, hi = params.log10_bounds[j]
         np.testing.assert_allclose(lo + (hi - lo) * got, np.log10(q[:, j]), atol=1e-12)
     # Grid corners are rule centres: the surface there is the rule's consequent.
@@ -111,6 +112,26 @@ def test_q_surfaces_are_the_trees_log10_q(rng: np.random.Generator) -> None:
     lo, hi = params.log10_bounds[1]
     c = params.q_consequents[1].reshape(7, 7)  # c[i, j]: bid1 MF i, bid2 MF j
     np.testing.assert_allclose(z, (lo + (hi - lo) * c).T, atol=1e-12)  # z[iy, ix]
+
+
+def test_surface_grid_is_the_numpy_tsk() -> None:
+    """Every surface is the numpy TSK on the grid, and that equals a rule-grid contraction."""
+    params = decode(SHAPE, fixed_genes(SHAPE))
+    systems = [
+        (f"bid{i + 1}", params.bid_consequents[i], SHAPE.bid_mfs, 0.0, 1.0) for i in range(2)
+    ]
+    for j in range(4):
+        lo, hi = params.log10_bounds[j]
+        systems.append((f"q{j + 1}", params.q_consequents[j], SHAPE.q_mfs, lo, hi - lo))
+    for name, c, n, offset, scale in systems:
+        x, y, z = plots.fis_surface(SHAPE, params, name, points=33)
+        xx, yy = np.meshgrid(x, y)
+        np.testing.assert_array_equal(z, offset + scale * tsk2_numpy(xx, yy, n, c))
+        # Independent form: mu1ᵀ C mu2 with C[i, j] the consequent of rule i*n + j.
+        ref = np.einsum(
+            "...i,ij,...j->...", membership_numpy(xx, n), c.reshape(n, n), membership_numpy(yy, n)
+        )
+        np.testing.assert_allclose(z, offset + scale * ref, rtol=0, atol=1e-12)
 
 
 def test_fis_surface_refuses_unknown_systems() -> None:

@@ -74,7 +74,8 @@ def test_study_resumes_without_redoing_chunks_and_pairs_draws(system, tmp_path) 
     from gflqr_cas.baseline import static_lqr_engine
     from gflqr_cas.controller import gflqr_steps
     from gflqr_cas.engine import Engine
-    from gflqr_cas.fuzzy import TreeShape, decode
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import decode
     from gflqr_cas.robustness import StudySettings, run_study
     from gflqr_cas.scenarios import training_cases
 

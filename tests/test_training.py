@@ -158,7 +158,8 @@ def test_quick_preset_is_the_default() -> None:
 
 def test_local_search_finds_a_separable_optimum() -> None:
     """On a separable score the greedy sweep reaches the optimum of every gene."""
-    from gflqr_cas.fuzzy import TreeShape, random_genes
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import random_genes
     from gflqr_cas.training import local_search
 
     shape = TreeShape()
