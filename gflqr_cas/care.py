@@ -98,13 +98,22 @@ SIGN_ITERATIONS = 8
 #: imaginary axis); Newton from that stabilising point converges quadratically.  One
 #: step suffices for the arm (1e-15), the second one is for general data.
 REFINE_STEPS = 2
-#: Newton-Kleinman steps of the warm solve.  The error is roughly squared per step.
-#: Measured from the solution for ``Q (1 + u)``, ``u`` uniform in ``[-delta, delta]``
-#: per entry (arm, 2000 problems, ``Q in [1e-2, 1e6]^4``), max relative error of ``P``:
-#: 2 steps: 2e-14 (``delta = 1e-3``), 4e-10 (``1e-2``), 2e-8 (``3e-2``); 3 steps: 6e-16
-#: up to ``delta = 3e-2``, 6e-14 at ``5e-2``, 6e-12 at ``1e-1``.  A log-space fuzzy
-#: output moving ~0.01 decade per control step changes ``Q`` by a few percent, hence 3.
-WARM_ITERATIONS = 3
+#: Newton-Kleinman steps of the warm solve; the toolkit's one statement of the default
+#: (``[lqr] warm_iterations``, :class:`gflqr_cas.config.LqrConfig`, uses this value).
+#: The error is roughly squared per step once it is small.  Measured from the solution
+#: for ``Q 10^(d u)``, ``u`` uniform in ``[-1, 1]`` per entry (arm at the nine target
+#: ``theta2``, ``Q in [1e-2, 1e6]^4``, ``R = 1e-4 I``, 2000 problems), max relative
+#: error of ``P`` and share of solves whose residual fails ``care_tol = 1e-8``:
+#: ``d = 0.01`` decade: 3 steps 6e-16; ``d = 0.1``: 3 steps 4e-9, 4 steps 5e-16;
+#: ``d = 0.3``: 3 steps 8e-5 (69 % fail), 4 steps 8e-9, 6 steps 5e-16;
+#: ``d = 1``: 4 steps 2e-1 (74 % fail), 6 steps 2e-4 (0.4 % fail), 8 steps 2e-15.
+#: Three steps would do for a smoothly moving ``Q``, but a fuzzy tree can move ``Q`` by
+#: a decade between control steps (a bid crossing into another rule), and each failed
+#: warm step costs a cold solve; 6 absorbs jumps of a factor 2 to rounding and leaves
+#: the cold fallback for the rare decade jump.  The shipped controller
+#: (``models/gflqr_planar2dof.json`` records ``warm_iterations = 6``) and every recorded
+#: result use 6, so changing it changes the numbers.
+WARM_ITERATIONS = 6
 
 Structure = Literal["auto", "general", "second_order"]
 

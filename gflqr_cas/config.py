@@ -18,6 +18,7 @@ from typing import Any
 
 import tomllib
 
+from .care import WARM_ITERATIONS
 from .errors import ConfigError
 
 
@@ -59,9 +60,9 @@ class LqrConfig:
     q_log10_min: float = -2.0
     q_log10_max: float = 6.0
     care_tol: float = 1e-8  # largest accepted relative Riccati residual
-    # Newton-Kleinman steps of the warm-started solve; a step whose residual still
-    # exceeds care_tol is redone with the cold solve.
-    warm_iterations: int = 6
+    # Newton-Kleinman steps of the warm-started solve (the value and why: care.py's
+    # WARM_ITERATIONS); a step whose residual still exceeds care_tol is redone cold.
+    warm_iterations: int = WARM_ITERATIONS
 
 
 @dataclass(frozen=True)
