@@ -41,8 +41,9 @@ from the data).  The Lyapunov equation is solved as a small dense linear system:
   propagation; when the SX builders are given a constant ``A`` (e.g. ``[[0, I], [0, 0]]``)
   and a ``B`` with structural zeros on top, the constants fold into the graph as well.
 
-Measured (``benchmarks/care.py``, gcc -O3, AMD EPYC): warm solve with the default 3
-Newton steps ~0.36 us, cold solve ~2 us, scipy ~700 us.
+Measured (``benchmarks/care.py``, gcc -O3, AMD EPYC): warm solve with 3 Newton steps
+~0.36 us, cold solve ~2 us, scipy ~700 us; with the default 6 steps (:data:`WARM_ITERATIONS`)
+the warm solve took 0.48 us against 1.8 us cold on a shared Intel Xeon.
 
 Failure reporting
 -----------------
