@@ -353,7 +353,8 @@ def robustness(
     import time
     from pathlib import Path
 
-    from .robustness import PAPER_DRAWS_PER_CASE, StudySettings, format_statistics
+    from .paper import PAPER_DRAWS_PER_CASE
+    from .robustness import StudySettings, format_statistics
     from .workflows import robustness_job
 
     if resume_dir:

@@ -57,6 +57,7 @@ from .controller import StepFunctions, gflqr_steps
 from .dynamics import System, build_system, rk4_expr
 from .engine import CFLAGS, Engine, find_compiler
 from .errors import GflqrError, ToolchainError
+from .paper import COMPARISON_CASE
 from .rollout import Status
 from .scenarios import case_arrays, training_cases
 
@@ -68,9 +69,8 @@ if TYPE_CHECKING:
 #: interpose each other's ``cl_first``).
 FMU_CFLAGS = ("-fvisibility=hidden",)
 
-#: The case the shipped reference trajectory shows (SPEC §8): start (180°, 0°), target (90°, 45°).
-REFERENCE_START_DEG = (180.0, 0.0)
-REFERENCE_TARGET_DEG = (90.0, 45.0)
+#: The case the shipped reference trajectory shows: the paper's comparison case (degrees).
+REFERENCE_START_DEG, REFERENCE_TARGET_DEG = COMPARISON_CASE
 
 #: Largest state deviation (rad, rad/s) the checks accept against the engine.
 STATE_TOLERANCE = 1e-9

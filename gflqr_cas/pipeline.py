@@ -25,6 +25,7 @@ from .dynamics import build_system
 from .errors import ConfigError
 from .fuzzy import TreeShape
 from .genome import Genome, n_genes
+from .paper import PAPER_CASES_BELOW_ONE, PAPER_N_CASES, PAPER_SCORE
 from .scenarios import training_cases
 from .training import (
     PRESETS,
@@ -34,9 +35,6 @@ from .training import (
     load_checkpoint,
     run_training,
 )
-
-PAPER_SCORE = 0.815
-PAPER_CASES_BELOW_ONE = 86
 
 
 def _train_table(config_path: str | None) -> dict[str, Any]:
@@ -287,7 +285,7 @@ def run_train_command(
     echo(f"score = {summary['score']:.4f} (paper: {PAPER_SCORE})")
     echo(
         f"cases below 1 = {summary['cases_below_one']}/{len(cases)} "
-        f"(paper: {PAPER_CASES_BELOW_ONE}/88)"
+        f"(paper: {PAPER_CASES_BELOW_ONE}/{PAPER_N_CASES})"
     )
     echo(f"controller = {run_dir / 'best_controller.json'}")
     if outcome.interrupted:

@@ -27,6 +27,7 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 from numpy.typing import ArrayLike, NDArray
 
 from .fuzzy import TreeParams, TreeShape, mf_centres, mf_labels, tsk2_numpy
+from .paper import PAPER_SCORE, PAPER_SUCCESS
 from .rollout import RolloutResult
 
 FloatArray = NDArray[np.float64]
@@ -280,9 +281,6 @@ def _save(fig: Any, path: str | Path, dpi: int = 120) -> Path:
 # Training history
 # ---------------------------------------------------------------------------
 
-#: The paper's reported GF-LQR score (SPEC §2).
-PAPER_SCORE = 0.815
-
 _ISLAND_COL = re.compile(r"^island(\d+)_(best|mean|worst)$")
 
 
@@ -454,8 +452,8 @@ _METRICS = (
     ("var2", r"control variance var($\tau_2$) [N$^2$ m$^2$]", "N² m²"),
 )
 
-#: The paper's success rates (SPEC §7), drawn beside ours.
-PAPER_SUCCESS = {"GF-LQR": 1.0, "optimal LQR": 0.898}
+#: The paper's success rates (:data:`gflqr_cas.paper.PAPER_SUCCESS`) under the names drawn.
+_PAPER_SUCCESS_DRAWN = {"GF-LQR": PAPER_SUCCESS["gflqr"], "optimal LQR": PAPER_SUCCESS["lqr"]}
 
 
 def _metric_column(cols: Mapping[str, Any], key: str) -> FloatArray | None:
@@ -613,8 +611,8 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
             fontweight="bold",
         )
     for b, name in zip(bars, names, strict=True):
-        if name in PAPER_SUCCESS:
-            y = 100.0 * PAPER_SUCCESS[name]
+        if name in _PAPER_SUCCESS_DRAWN:
+            y = 100.0 * _PAPER_SUCCESS_DRAWN[name]
             x0, w = b.get_x(), b.get_width()
             ax.hlines(y, x0 + 0.1 * w, x0 + 0.9 * w, colors="k", linestyles="--", lw=1.2)
             ax.text(x0 + w / 2, y - 2, f"paper {y:.1f} %", ha="center", va="top", fontsize=8)

@@ -19,12 +19,11 @@ from typing import Any
 import numpy as np
 
 from .engine import BatchResult, Engine
+from .paper import PAPER_SUCCESS
 from .rollout import Status
 from .scenarios import Case
 
 CONTROLLERS = ("gflqr", "lqr")
-PAPER_DRAWS_PER_CASE = 11_376
-PAPER_SUCCESS = {"gflqr": 1.0, "lqr": 0.898}
 
 COLUMNS = (
     "case",

@@ -23,8 +23,15 @@ from .controller import gflqr_steps, static_q_steps
 from .dynamics import System, build_system
 from .engine import Engine
 from .errors import ConfigError
+from .paper import (
+    COMPARISON_CASE,
+    PAPER_CASES_BELOW_ONE,
+    PAPER_N_CASES,
+    PAPER_RUNS_PER_CONTROLLER,
+    PAPER_SCORE,
+    PAPER_SUCCESS,
+)
 from .robustness import (
-    PAPER_DRAWS_PER_CASE,
     StudySettings,
     format_statistics,
     merge_chunks,
@@ -33,8 +40,6 @@ from .robustness import (
 )
 from .rollout import RolloutResult, simulate
 from .scenarios import Case, training_cases
-
-COMPARISON_CASE = ((180.0, 0.0), (90.0, 45.0))
 
 
 def controller_and_system(
@@ -212,9 +217,6 @@ def report_job(
     controller_path: Path | None = None,
 ) -> tuple[Path, Path]:
     """``gflqr-cas report``: one Markdown and one self-contained HTML page."""
-    from .pipeline import PAPER_CASES_BELOW_ONE, PAPER_SCORE
-    from .robustness import PAPER_SUCCESS
-
     ctrl_path = controller_path or run_dir / "best_controller.json"
     out = out_dir or run_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
@@ -232,7 +234,7 @@ def report_job(
         (
             "cases with J < J_LQR*",
             f"{int(np.sum(ratios < 1))}/{len(ratios)}",
-            f"{PAPER_CASES_BELOW_ONE}/88",
+            f"{PAPER_CASES_BELOW_ONE}/{PAPER_N_CASES}",
         ),
     ]
     if ours_rob:
@@ -251,7 +253,7 @@ def report_job(
             (
                 "robustness runs per controller",
                 f"{ours_rob['runs'] // 2:,}",
-                f"{88 * PAPER_DRAWS_PER_CASE:,}",
+                f"{PAPER_RUNS_PER_CONTROLLER:,}",
             )
         )
     training = ctrl.training
