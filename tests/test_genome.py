@@ -1,4 +1,4 @@
-"""Mirror-symmetric search spaces: sizes, round trips, the symmetry itself, the GA on them."""
+"""The chromosome (codec round trips, refusals) and the mirror-symmetric search spaces on it."""
 
 from __future__ import annotations
 
@@ -7,13 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import fixed_genes
 
 from gflqr_cas import genome
 from gflqr_cas.cli import main
 from gflqr_cas.controller import gflqr_steps
 from gflqr_cas.engine import Engine
-from gflqr_cas.fuzzy import TreeShape, tree_outputs_numpy
-from gflqr_cas.genome import Genome, decode, gene_cardinality, n_genes, random_genes
+from gflqr_cas.fuzzy import TreeParams, TreeShape, tree_outputs_numpy
+from gflqr_cas.genome import Genome, decode, encode, gene_cardinality, n_genes, random_genes
 from gflqr_cas.scenarios import case_arrays, training_cases
 
 SHAPE = TreeShape()
@@ -22,6 +23,140 @@ SHAPE = TreeShape()
 def test_public_api_listed() -> None:
     for name in genome.__all__:
         assert hasattr(genome, name), name
+
+
+# ---------------------------------------------------------------------------
+# Codec
+# ---------------------------------------------------------------------------
+
+
+def test_encode_decode_round_trip() -> None:
+    rng = np.random.default_rng(11)
+    for sh in (SHAPE, TreeShape(bid_mfs=5, q_mfs=3), TreeShape(bid_levels=21, bound_grid=801)):
+        for _ in range(50):
+            g = random_genes(sh, rng)
+            p = decode(sh, g)
+            g2 = encode(sh, p)
+            assert g2.dtype == np.int64
+            assert decode(sh, g2) == p
+            # encode writes each bound pair as (lo, hi), otherwise genes are kept.
+            b = sh.param_slices["bounds"]
+            np.testing.assert_array_equal(g2[: b.start], g[: b.start])
+            np.testing.assert_array_equal(
+                g2[b].reshape(-1, 2), np.sort(g[b].reshape(-1, 2), axis=1)
+            )
+            # Flat vector round trip.
+            assert TreeParams.from_vector(sh, p.to_vector()) == p
+            assert hash(TreeParams.from_vector(sh, p.to_vector())) == hash(p)
+    # Integral floats and lists are accepted.
+    g = fixed_genes(SHAPE)
+    assert decode(SHAPE, g.astype(float)) == decode(SHAPE, list(g))
+
+
+def test_decode_orders_bounds_and_is_always_valid() -> None:
+    sh = SHAPE
+    card = gene_cardinality(sh)
+    for g in (np.zeros(n_genes(sh), dtype=int), card - 1, fixed_genes(sh)):
+        p = decode(sh, g)
+        p.validate(sh)
+        assert np.all(p.log10_bounds[:, 0] <= p.log10_bounds[:, 1])
+    g = np.zeros(n_genes(sh), dtype=int)
+    g[-8:] = [80, 0, 5, 5, 0, 80, 60, 20]
+    np.testing.assert_allclose(
+        decode(sh, g).log10_bounds,
+        np.array([[-2.0, 6.0], [-1.5, -1.5], [-2.0, 6.0], [0.0, 4.0]]),
+        atol=1e-12,
+    )
+
+
+@pytest.mark.parametrize(
+    ("index", "value", "match"),
+    [
+        (
+            0,
+            -1,
+            r"gene 0 \(bid1 consequent, rule 0\) = -1 is out of range; allowed integers 0\.\.2",
+        ),
+        (
+            17,
+            3,
+            r"gene 17 \(bid2 consequent, rule 8\) = 3 is out of range; allowed integers 0\.\.2",
+        ),
+        (18, 7, r"gene 18 \(q1 consequent, rule 0\) = 7 is out of range; allowed integers 0\.\.6"),
+        (221, 81, r"gene 221 \(q4 log10 bound b\) = 81 is out of range; allowed integers 0\.\.80"),
+        (100, 2.5, r"gene 100 .* = 2\.5 is not an integer; allowed integers 0\.\.6"),
+        (214, float("nan"), r"gene 214 \(q1 log10 bound a\) = nan is not an integer"),
+        (5, float("inf"), r"gene 5 .* is not an integer"),
+    ],
+)
+def test_bad_genes_refused(index: int, value: float, match: str) -> None:
+    g = fixed_genes(SHAPE).astype(float)
+    g[index] = value
+    with pytest.raises(ValueError, match=match):
+        decode(SHAPE, g)
+
+
+def test_bad_chromosome_shape_refused() -> None:
+    g = fixed_genes(SHAPE)
+    with pytest.raises(ValueError, match=r"expected 222 genes.*got 221"):
+        decode(SHAPE, g[:-1])
+    with pytest.raises(ValueError, match=r"expected 222 genes.*got 223"):
+        decode(SHAPE, np.append(g, 0))
+    with pytest.raises(ValueError, match="1-D"):
+        decode(SHAPE, g.reshape(2, -1))
+    with pytest.raises(ValueError, match="integers"):
+        decode(SHAPE, ["a"] * 222)
+    with pytest.raises(ValueError, match="integers"):
+        decode(SHAPE, np.ones(222, dtype=bool))
+
+
+def test_encode_refuses_off_grid_and_bad_params() -> None:
+    sh = SHAPE
+    p = decode(sh, fixed_genes(sh))
+    bid = p.bid_consequents.copy()
+    bid[1, 4] = 0.5
+    with pytest.raises(ValueError, match=r"bid_consequents\[1, 4\] = 0\.5 is not on the 3-level"):
+        encode(sh, TreeParams(bid, p.q_consequents, p.log10_bounds))
+    q = p.q_consequents.copy()
+    q[3, 48] = 0.25
+    with pytest.raises(ValueError, match=r"q_consequents\[3, 48\] = 0\.25 is not on the 7-level"):
+        encode(sh, TreeParams(p.bid_consequents, q, p.log10_bounds))
+    b = p.log10_bounds.copy()
+    b[2] = [1.05, 2.0]
+    with pytest.raises(ValueError, match=r"log10_bounds\[2, 0\] = 1\.05 is not on the 81-point"):
+        encode(sh, TreeParams(p.bid_consequents, p.q_consequents, b))
+    b[2] = [3.0, 2.0]
+    with pytest.raises(ValueError, match=r"log10_bounds\[2\] = \[3\.0, 2\.0\] has lo > hi"):
+        encode(sh, TreeParams(p.bid_consequents, p.q_consequents, b))
+    b[2] = [-3.0, 2.0]
+    with pytest.raises(
+        ValueError, match=r"log10_bounds\[2, 0\] = -3\.0 is outside \[-2\.0, 6\.0\]"
+    ):
+        TreeParams(p.bid_consequents, p.q_consequents, b).validate(sh)
+    q[3, 48] = 1.5
+    with pytest.raises(ValueError, match=r"q_consequents\[3, 48\] = 1\.5 is outside"):
+        TreeParams(p.bid_consequents, q, p.log10_bounds).validate(sh)
+    with pytest.raises(ValueError, match="bid_consequents must have shape"):
+        encode(TreeShape(bid_mfs=5), p)
+    with pytest.raises(ValueError, match="expected a flat vector of 222"):
+        TreeParams.from_vector(sh, np.zeros(221))
+    with pytest.raises(ValueError, match=r"bid_consequents\[0, 2\] = nan is not finite"):
+        TreeParams(np.array([[0, 0, np.nan]]), p.q_consequents, p.log10_bounds)
+
+
+def test_random_genes_reproducible_and_in_range() -> None:
+    sh = SHAPE
+    a = random_genes(sh, np.random.default_rng(9))
+    b = random_genes(sh, 9)
+    np.testing.assert_array_equal(a, b)
+    many = np.stack([random_genes(sh, s) for s in range(200)])
+    assert np.all(many >= 0) and np.all(many < gene_cardinality(sh))
+    assert np.all(many.max(axis=0) == gene_cardinality(sh) - 1)  # every top value reached
+
+
+# ---------------------------------------------------------------------------
+# Symmetric search spaces
+# ---------------------------------------------------------------------------
 
 
 def test_full_genome_is_the_chromosome(rng) -> None:
