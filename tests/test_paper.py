@@ -28,9 +28,7 @@ def test_case_count_follows_the_case_set() -> None:
 def test_comparison_case_is_a_training_case() -> None:
     start, target = (np.radians(v) for v in paper.COMPARISON_CASE)
     hits = [
-        c
-        for c in training_cases()
-        if np.allclose(c.start, start) and np.allclose(c.target, target)
+        c for c in training_cases() if np.allclose(c.start, start) and np.allclose(c.target, target)
     ]
     assert [c.label for c in hits] == ["(180,0)->(90,45)"]
 
