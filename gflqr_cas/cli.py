@@ -1,39 +1,67 @@
-"""Command line: thin, lazy imports, no numerics (fmpy's command_line.py shape).
+"""Command line: parse, call one job of :mod:`gflqr_cas.jobs`, print (fmpy's shape).
 
-Every toolkit error is printed as one line ``gflqr-cas: error: ...`` with a non-zero
-exit status; tracebacks are for bugs only.
+No numerics here; jobs are imported inside each command so that ``--help`` is fast.
+Exit status: 0 success, 1 a toolkit or file error or a failed check, 2 a usage error,
+130 interrupted. Every error is one line ``gflqr-cas: error: ...`` on standard error;
+tracebacks are for bugs only.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
+from pathlib import Path
 from typing import Any
 
 import click
 
+from .jobs.presets import DEFAULT_PRESET, PRESETS, describe
+
 
 def _floats(text: str, n: int, what: str) -> list[float]:
+    """``n`` comma-separated finite numbers, or a usage error naming ``what``."""
     try:
         values = [float(v) for v in text.split(",")]
     except ValueError:
-        raise click.BadParameter(
-            f"{what} must be {n} comma-separated numbers, got '{text}'"
-        ) from None
+        values = []
     if len(values) != n:
         raise click.BadParameter(f"{what} must be {n} comma-separated numbers, got '{text}'")
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise click.BadParameter(f"{what}: value {i + 1} must be finite, got '{text}'")
     return values
 
 
-def _print_values(values: dict[str, Any], as_json: bool) -> None:
+def _opt_floats(text: str | None, n: int, what: str) -> list[float] | None:
+    return _floats(text, n, what) if text else None
+
+
+def _path(text: str | None) -> Path | None:
+    return Path(text) if text else None
+
+
+def _print_values(
+    values: dict[str, Any], as_json: bool, units: dict[str, str] | None = None
+) -> None:
+    units = units or {}
     if as_json:
-        click.echo(json.dumps(values, indent=2))
+        click.echo(json.dumps({**values, "units": units} if units else values, indent=2))
         return
     for key, value in values.items():
-        if isinstance(value, float):
-            click.echo(f"{key} = {value:.6g}")
-        else:
-            click.echo(f"{key} = {value}")
+        unit = f" {units[key]}" if key in units else ""
+        text = f"{value:.6g}" if isinstance(value, float) else str(value)
+        click.echo(f"{key} = {text}{unit}")
+
+
+def _echo(text: str) -> None:
+    click.echo(text)
+
+
+def _bars() -> Any:
+    from .jobs.progress import terminal_bars
+
+    return terminal_bars
 
 
 @click.group()
@@ -45,7 +73,9 @@ def cli() -> None:
 _model_options = [
     click.option("--config", "config_path", type=click.Path(), help="TOML configuration file."),
     click.option(
-        "--urdf", help="URDF path or erd:<name> (example-robot-data); default: the paper's arm."
+        "--urdf",
+        help="URDF path or erd:<name> (example-robot-data); default: the paper's arm. "
+        "A URDF without effort limits needs --tau-max.",
     ),
     click.option("--gravity", help="Gravity vector gx,gy,gz in m/s^2 (default 0,0,0: space)."),
     click.option("--tau-max", help="Torque limits t1,t2 in N m (default: the URDF efforts)."),
@@ -59,23 +89,14 @@ def model_options(f: Any) -> Any:
     return f
 
 
-def _config(
-    config_path: str | None, urdf: str | None, gravity: str | None, tau_max: str | None
-) -> Any:
-    from dataclasses import replace
-
-    from .config import load_config
-
-    cfg = load_config(config_path)
-    plant = cfg.plant
-    if urdf:
-        plant = replace(plant, urdf=urdf)
-    if gravity:
-        gx, gy, gz = _floats(gravity, 3, "--gravity")
-        plant = replace(plant, gravity=(gx, gy, gz))
-    if tau_max:
-        plant = replace(plant, tau_max=tuple(_floats(tau_max, 2, "--tau-max")))
-    return replace(cfg, plant=plant)
+def _model(kw: dict[str, Any]) -> dict[str, Any]:
+    """The model options as the jobs take them (parsed, checked)."""
+    return {
+        "config_path": kw.pop("config_path"),
+        "urdf": kw.pop("urdf"),
+        "gravity": _opt_floats(kw.pop("gravity"), 3, "--gravity"),
+        "tau_max": _opt_floats(kw.pop("tau_max"), 2, "--tau-max"),
+    }
 
 
 @cli.command()
@@ -83,65 +104,27 @@ def _config(
 @click.option("--target", required=True, help="Target joint angles in degrees, e.g. 90,45.")
 @click.option("--q", "q_text", required=True, help="LQR state weights q1,q2,q3,q4.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of name = value lines.")
-@click.option("--plot", type=click.Path(), help="Save a plot of states and torques here.")
+@click.option(
+    "--plot", type=click.Path(), help="Save a plot of states and torques (.png if no suffix)."
+)
 @model_options
 def simulate(
-    start: str,
-    target: str,
-    q_text: str,
-    as_json: bool,
-    plot: str | None,
-    config_path: str | None,
-    urdf: str | None,
-    gravity: str | None,
-    tau_max: str | None,
-) -> None:
+    start: str, target: str, q_text: str, as_json: bool, plot: str | None, **kw: Any
+) -> int:
     """Simulate one static-LQR closed loop and print Ts, IAC1, IAC2, J and success."""
-    import numpy as np
+    from .jobs.simulate import simulate as job
 
-    start_deg = _floats(start, 2, "--start")
-    target_deg = _floats(target, 2, "--target")
-    q = _floats(q_text, 4, "--q")
-    cfg = _config(config_path, urdf, gravity, tau_max)
-
-    from .controller import lqr_gain, parse_q, static_gain_steps
-    from .dynamics import build_system
-    from .rollout import simulate as run
-
-    system = build_system(cfg)
-    qv = parse_q(q, 2 * system.n)
-    x0 = np.r_[np.radians(start_deg), 0.0, 0.0]
-    xstar = np.r_[np.radians(target_deg), 0.0, 0.0]
-    K = lqr_gain(system, xstar, qv)
-    steps = static_gain_steps(system)
-    result = run(
-        steps,
-        x0,
-        xstar,
-        K.ravel(order="F"),
-        system.dyn.nominal_params,
-        cfg.sim,
-        system.tau_max,
+    out = job(
+        _floats(start, 2, "--start"),
+        _floats(target, 2, "--target"),
+        _floats(q_text, 4, "--q"),
+        plot=plot,
+        **_model(kw),
     )
-    _print_values(result.summary(), as_json)
-    if plot:
-        from .plots import plot_trajectories
-
-        plot_trajectories(
-            {"static LQR": result},
-            xstar,
-            cfg.sim.dt,
-            plot,
-            title=f"({start}) -> ({target}) deg, Q = diag({q_text})",
-        )
-        if not as_json:
-            click.echo(f"plot = {plot}")
-
-
-def _progress_bar(total: int, desc: str) -> Any:
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="gen", dynamic_ncols=True, file=sys.stderr)
+    _print_values(out.values, as_json, out.units)
+    if out.plot is not None and not as_json:
+        click.echo(f"plot = {out.plot}")
+    return 0
 
 
 @cli.command()
@@ -157,74 +140,42 @@ def _progress_bar(total: int, desc: str) -> Any:
 @click.option("--csv", "csv_path", type=click.Path(), help="Write the table as CSV here.")
 @click.option("--no-cache", is_flag=True, help="Recompute even if a cached baseline exists.")
 @model_options
-def baseline(
-    grid: int | None,
-    starts: int | None,
-    popsize: int | None,
-    generations: int | None,
-    polish_generations: int | None,
-    no_pool: bool,
-    seed: int | None,
-    csv_path: str | None,
-    no_cache: bool,
-    config_path: str | None,
-    urdf: str | None,
-    gravity: str | None,
-    tau_max: str | None,
-) -> None:
+def baseline(no_pool: bool, no_cache: bool, **kw: Any) -> int:
     """Per-case optimal static LQR for the training cases (cached on disk).
 
     With no options this is exactly the baseline ``train`` uses (same cache entry).
     """
-    from dataclasses import replace
+    from .jobs.baseline import baseline as job
 
-    from .baseline import BaselineSettings, compute_baseline
-    from .dynamics import build_system
-
-    cfg = _config(config_path, urdf, gravity, tau_max)
-    system = build_system(cfg)
-    given: dict[str, Any] = {
-        "grid": grid,
-        "starts": starts,
-        "popsize": popsize,
-        "generations": generations,
-        "polish_generations": polish_generations,
-        "seed": seed,
-    }
-    try:
-        settings = replace(
-            BaselineSettings(),
-            pool=not no_pool,
-            **{k: v for k, v in given.items() if v is not None},
-        )
-    except ValueError as exc:
-        raise click.UsageError(str(exc)) from None
-    bar = _progress_bar(settings.progress_total, "baseline (CMA-ES)")
-
-    def progress(done: int, total: int) -> None:
-        bar.n = done
-        bar.refresh()
-
-    base = compute_baseline(system, settings=settings, cache=not no_cache, progress=progress)
-    bar.close()
-    click.echo(base.table())
-    if csv_path:
-        base.write_csv(csv_path)
-        click.echo(f"csv = {csv_path}")
+    model = _model(kw)
+    out = job(pool=not no_pool, cache=not no_cache, bars=_bars(), **model, **kw)
+    click.echo(out.baseline.table())
+    if out.csv is not None:
+        click.echo(f"csv = {out.csv}")
+    return 0
 
 
 @cli.command()
 @click.option(
-    "--preset", type=click.Choice(["quick", "paper"]), help="Sizes preset (default: quick)."
+    "--preset",
+    type=click.Choice(list(PRESETS)),
+    help=f"Sizes preset (default: {DEFAULT_PRESET}).",
 )
-@click.option("--pop-size", type=int, help="Chromosomes per population (island).")
-@click.option("--islands", type=int, help="Number of populations.")
-@click.option("--generations", type=int, help="Generations (in total, also when resuming).")
-@click.option("--seed", type=int, help="Random seed.")
+@click.option(
+    "--pop-size", type=int, help=f"Chromosomes per population (island) [{describe('pop_size')}]."
+)
+@click.option("--islands", type=int, help=f"Number of populations [{describe('islands')}].")
+@click.option(
+    "--generations",
+    type=int,
+    help=f"Generations (in total, also when resuming) [{describe('generations')}].",
+)
+@click.option("--seed", type=int, help="Random seed [0].")
 @click.option(
     "--symmetry",
     type=click.Choice(["none", "odd", "even"]),
-    help="Search only mirror-symmetric trees (odd or even bids; default: none, the full tree).",
+    help="Search only mirror-symmetric trees (odd or even bids) or the full tree (none) "
+    f"[the preset's: {describe('symmetry')}].",
 )
 @click.option(
     "--out", "out_dir", type=click.Path(), help="Run directory (default runs/train-<time>)."
@@ -241,43 +192,14 @@ def baseline(
     help="CMA-ES generations of the per-case LQR baseline (default: the baseline's own).",
 )
 @model_options
-def train(
-    preset: str | None,
-    pop_size: int | None,
-    islands: int | None,
-    generations: int | None,
-    seed: int | None,
-    symmetry: str | None,
-    out_dir: str | None,
-    resume_dir: str | None,
-    dask_address: str | None,
-    n_cases: int | None,
-    baseline_generations: int | None,
-    config_path: str | None,
-    urdf: str | None,
-    gravity: str | None,
-    tau_max: str | None,
-) -> None:
+def train(out_dir: str | None, resume_dir: str | None, **kw: Any) -> int:
     """Train a GF-LQR tree with the island GA against per-case optimal LQR."""
-    from .pipeline import run_train_command
+    from .jobs.train import TrainRequest
+    from .jobs.train import train as job
 
-    run_train_command(
-        preset=preset,
-        pop_size=pop_size,
-        islands=islands,
-        generations=generations,
-        seed=seed,
-        symmetry=symmetry,
-        out_dir=out_dir,
-        resume_dir=resume_dir,
-        dask_address=dask_address,
-        n_cases=n_cases,
-        baseline_generations=baseline_generations,
-        cfg=_config(config_path, urdf, gravity, tau_max),
-        config_path=config_path,
-        echo=click.echo,
-        progress_bar=_progress_bar,
-    )
+    request = TrainRequest(out_dir=_path(out_dir), resume_dir=_path(resume_dir), **_model(kw), **kw)
+    result = job(request, echo=_echo, bars=_bars())
+    return 130 if result.interrupted else 0
 
 
 @cli.command()
@@ -288,20 +210,22 @@ def train(
 @click.option(
     "-o", "--out", "out_path", default="trace.csv", show_default=True, help="Trace CSV path."
 )
-def explain(controller: str, trace: bool, start: str, target: str, out_path: str) -> None:
+def explain(controller: str, trace: bool, start: str, target: str, out_path: str) -> int:
     """Print a controller's rule bases as auditable tables; optionally trace one run."""
-    from . import explain as ex
-    from .workflows import controller_and_system
+    from .jobs.explain import explain as job
 
-    ctrl, system = controller_and_system(controller)
-    click.echo(ex.explain_text(ctrl))
-    if trace:
-        tr = ex.compute_trace(
-            system, ctrl, _floats(start, 2, "--start"), _floats(target, 2, "--target")
-        )
-        ex.write_trace(tr, ctrl.shape, out_path)
-        _print_values(tr.result.summary(), False)
-        click.echo(f"trace = {out_path}")
+    out = job(
+        controller,
+        trace=trace,
+        start_deg=_floats(start, 2, "--start"),
+        target_deg=_floats(target, 2, "--target"),
+        out_path=out_path,
+    )
+    click.echo(out.text)
+    if out.summary is not None:
+        _print_values(out.summary, False)
+        click.echo(f"trace = {out.trace}")
+    return 0
 
 
 @cli.command()
@@ -309,96 +233,45 @@ def explain(controller: str, trace: bool, start: str, target: str, out_path: str
 @click.option(
     "-o", "--out", "out_dir", default="figures", show_default=True, help="Output directory."
 )
-@click.option("--run", "run_dir", type=click.Path(), help="Training run directory (history).")
+@click.option(
+    "--run",
+    "run_dir",
+    type=click.Path(),
+    help="Training run directory (its history.csv), or models/ for the shipped history.",
+)
 @click.option("--robustness", "rob_dir", type=click.Path(), help="Robustness study directory.")
-def plot(controller: str, out_dir: str, run_dir: str | None, rob_dir: str | None) -> None:
-    """Figures of SPEC §8: surfaces, single-case comparison, history, robustness."""
-    from pathlib import Path
+def plot(controller: str, out_dir: str, run_dir: str | None, rob_dir: str | None) -> int:
+    """Figures of docs/conventions.md §8: surfaces, single case, history, robustness."""
+    from .jobs.figures import figures
 
-    from .workflows import figures_job
-
-    made = figures_job(
-        controller,
-        Path(out_dir),
-        Path(run_dir) if run_dir else None,
-        Path(rob_dir) if rob_dir else None,
-    )
-    for name, path in made.items():
+    result = figures(controller, out_dir, _path(run_dir), _path(rob_dir))
+    for name, path in result.made.items():
         click.echo(f"{name} = {path}")
+    for name, reason in result.skipped.items():
+        click.echo(f"{name}: not drawn, {reason}")
+    return 0
 
 
 @cli.command()
 @click.argument("controller", type=click.Path())
 @click.option("--preset", type=click.Choice(["paper"]), help="paper: 11,376 draws per case.")
-@click.option("--draws-per-case", type=int, help="Plant draws per case (default 200).")
-@click.option(
-    "--spread", default=0.10, show_default=True, help="Relative spread of masses and lengths."
-)
-@click.option("--seed", default=0, show_default=True, help="Seed of the draws.")
+@click.option("--draws-per-case", type=int, help="Plant draws per case [200].")
+@click.option("--spread", type=float, help="Relative spread of masses and lengths [0.1].")
+@click.option("--seed", type=int, help="Seed of the draws [0].")
 @click.option("--out", "out_dir", help="Study directory (default runs/robustness-<time>).")
 @click.option("--resume", "resume_dir", help="Continue the study in this directory.")
 @click.option("--dask", "dask_address", help="Evaluate on a Dask cluster at this address.")
-def robustness(
-    controller: str,
-    preset: str | None,
-    draws_per_case: int | None,
-    spread: float,
-    seed: int,
-    out_dir: str | None,
-    resume_dir: str | None,
-    dask_address: str | None,
-) -> None:
+def robustness(controller: str, out_dir: str | None, resume_dir: str | None, **kw: Any) -> int:
     """Monte Carlo robustness study: GF-LQR against optimal static LQR on the same plants."""
-    import json
-    import time
-    from pathlib import Path
+    from .jobs.robustness import StudyRequest
+    from .jobs.robustness import robustness as job
 
-    from .robustness import PAPER_DRAWS_PER_CASE, StudySettings, format_statistics
-    from .workflows import robustness_job
-
-    if resume_dir:
-        study = Path(resume_dir)
-        meta = study / "study.json"
-        if not meta.is_file():
-            raise click.BadParameter(
-                f"'{study}' is not a robustness study directory (no study.json)"
-            )
-        settings = StudySettings(**json.loads(meta.read_text())["settings"])
-    else:
-        n = draws_per_case or (PAPER_DRAWS_PER_CASE if preset == "paper" else 200)
-        if n < 1:
-            raise click.BadParameter("--draws-per-case must be positive")
-        if not 0 <= spread < 1:
-            raise click.BadParameter("--spread must be in [0, 1)")
-        settings = StudySettings(draws_per_case=n, spread=spread, seed=seed)
-        study = (
-            Path(out_dir)
-            if out_dir
-            else Path("runs") / f"robustness-{time.strftime('%Y%m%d-%H%M%S')}"
-        )
-    click.echo(f"study directory = {study}")
-    map_fn, client = (None, None)
-    if dask_address:
-        from .distributed import dask_map
-
-        map_fn, client = dask_map(dask_address)
-    from tqdm import tqdm
-
-    bar = tqdm(total=0, desc="robustness chunks", unit="chunk", file=sys.stderr, dynamic_ncols=True)
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    try:
-        stats = robustness_job(controller, study, settings, map=map_fn, progress=progress)
-    finally:
-        bar.close()
-        if client is not None:
-            client.close()
-    click.echo(format_statistics(stats))
+    request = StudyRequest(out_dir=_path(out_dir), resume_dir=_path(resume_dir), **kw)
+    result = job(controller, request, echo=_echo, bars=_bars())
+    stats = result.statistics
+    click.echo(result.text)
     click.echo(f"wall time = {stats['wall_seconds']} s for {stats['runs']} runs")
+    return 0
 
 
 @cli.command()
@@ -410,20 +283,14 @@ def robustness(
 @click.option(
     "-o", "--out", "out_dir", type=click.Path(), help="Output directory (default RUN_DIR/report)."
 )
-def report(run_dir: str, rob_dir: str | None, ctrl_path: str | None, out_dir: str | None) -> None:
+def report(run_dir: str, rob_dir: str | None, ctrl_path: str | None, out_dir: str | None) -> int:
     """One Markdown and one self-contained HTML report of a run."""
-    from pathlib import Path
+    from .jobs.report import report as job
 
-    from .workflows import report_job
-
-    md, page = report_job(
-        Path(run_dir),
-        Path(out_dir) if out_dir else None,
-        Path(rob_dir) if rob_dir else None,
-        Path(ctrl_path) if ctrl_path else None,
-    )
+    md, page = job(run_dir, out_dir, rob_dir, ctrl_path)
     click.echo(f"markdown = {md}")
     click.echo(f"html = {page}")
+    return 0
 
 
 @cli.command("export-fmu")
@@ -437,25 +304,36 @@ def report(run_dir: str, rob_dir: str | None, ctrl_path: str | None, out_dir: st
     help="FMI version of the co-simulation FMU.",
 )
 @click.option("--plant", is_flag=True, help="Export the arm's dynamics (RK4 inside) instead.")
-def export_fmu(controller: str, out_path: str, fmi_version: str, plant: bool) -> None:
+def export_fmu(controller: str, out_path: str, fmi_version: str, plant: bool) -> int:
     """Export the trained controller (or, with --plant, the arm) as an FMU."""
-    from .fmu import export_controller_file
+    from .jobs.fmu import export_fmu as job
 
-    path = export_controller_file(controller, out_path, fmi_version=int(fmi_version), plant=plant)
+    path = job(controller, out_path, fmi_version=int(fmi_version), plant=plant)
     click.echo(f"fmu = {path}")
+    return 0
 
 
 @cli.command("validate-fmu")
 @click.argument("fmu_path", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-def validate_fmu(fmu_path: str, as_json: bool) -> None:
-    """fmpy validation plus closed-loop co-simulation on the 88 cases against the toolkit."""
-    from .fmu import check_fmu
+@click.option(
+    "--master",
+    type=click.Choice(["sequential", "jacobi"]),
+    help="Co-simulation master of the closed-loop check (default: the validator's).",
+)
+def validate_fmu(fmu_path: str, as_json: bool, master: str | None) -> int:
+    """fmpy validation, and for a controller FMU its closed loop on the training cases
+    against the toolkit; exits 1 when a check fails."""
+    from .jobs.fmu import validate_fmu as job
 
-    report = check_fmu(fmu_path)
-    _print_values(report.summary(), as_json)
-    if not report.ok:
-        raise click.exceptions.Exit(1)
+    result = job(fmu_path, master=master)
+    if as_json:
+        click.echo(json.dumps({**result.values, "checked": result.checked}, indent=2))
+    else:
+        for line in result.checked:
+            click.echo(f"checked: {line}")
+        _print_values(result.values, False)
+    return 0 if result.passed else 1
 
 
 @cli.command()
@@ -465,40 +343,46 @@ def validate_fmu(fmu_path: str, as_json: bool) -> None:
 )
 @click.option("--sweeps", default=3, show_default=True, help="Passes over all genes (at most).")
 @click.option("--seed", default=0, show_default=True, help="Seed of the gene order.")
-def polish(controller: str, out_path: str, sweeps: int, seed: int) -> None:
+def polish(controller: str, out_path: str, sweeps: int, seed: int) -> int:
     """Greedy local search on a trained controller's genes (a memetic polish)."""
-    from pathlib import Path
+    from .jobs.polish import polish as job
 
-    from .pipeline import polish_command
+    r = job(controller, out_path, sweeps=sweeps, seed=seed, bars=_bars())
+    click.echo(f"score = {r.before:.4f} -> {r.after:.4f} after {r.sweeps} sweeps")
+    click.echo(f"cases below 1 = {r.cases_below_one}/{r.cases}")
+    click.echo(f"controller = {r.path}")
+    return 0
 
-    polish_command(
-        Path(controller),
-        Path(out_path),
-        sweeps=sweeps,
-        seed=seed,
-        echo=click.echo,
-        progress_bar=_progress_bar,
-    )
+
+def _error(message: str, code: int) -> int:
+    click.echo(f"gflqr-cas: error: {message}", err=True)
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``gflqr-cas`` console script."""
+    """Entry point of the ``gflqr-cas`` console script; returns the exit status."""
     from .errors import GflqrError
 
     try:
-        cli.main(args=argv, prog_name="gflqr-cas", standalone_mode=False)
-    except click.exceptions.Exit as exc:
+        code = cli.main(args=argv, prog_name="gflqr-cas", standalone_mode=False)
+    except click.exceptions.Exit as exc:  # --help, --version
         return int(exc.exit_code)
-    except click.exceptions.Abort:
-        click.echo("gflqr-cas: interrupted", err=True)
-        return 130
+    except click.exceptions.Abort as exc:
+        # click turns KeyboardInterrupt and EOFError into Abort: only the first is Ctrl-C.
+        if isinstance(exc.__cause__, KeyboardInterrupt) or exc.__cause__ is None:
+            click.echo("gflqr-cas: interrupted", err=True)
+            return 130
+        return _error(f"a file ended early ({exc.__cause__ or 'end of file'})", 1)
+    except click.UsageError as exc:
+        return _error(exc.format_message(), 2)
     except click.ClickException as exc:
-        click.echo(f"gflqr-cas: error: {exc.format_message()}", err=True)
-        return exc.exit_code
+        return _error(exc.format_message(), exc.exit_code or 1)
     except GflqrError as exc:
-        click.echo(f"gflqr-cas: error: {exc}", err=True)
-        return 1
-    return 0
+        return _error(str(exc), 1)
+    except OSError as exc:
+        where = f": '{exc.filename}'" if exc.filename else ""
+        return _error(f"{exc.strerror or exc}{where}", 1)
+    return int(code or 0)
 
 
 if __name__ == "__main__":

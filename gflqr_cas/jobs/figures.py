@@ -1,0 +1,129 @@
+"""``gflqr-cas plot``: the figures of docs/conventions.md §8 that the inputs allow.
+
+Each figure is written or skipped with a reason the command prints, so a user sees
+what a missing ``--run`` or ``--robustness`` costs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ArtifactError
+from .common import controller_and_system, input_dir, output_dir
+
+COMPARISON_CASE = ((180.0, 0.0), (90.0, 45.0))
+
+#: Figure names in the order they are made, and their files.
+FIGURES = {
+    "surfaces": "surfaces.png",
+    "comparison": "comparison.png",
+    "history": "history.png",
+    "robustness": "robustness.png",
+}
+
+
+@dataclass
+class FiguresResult:
+    """Figures written (name to path) and figures skipped (name to the reason)."""
+
+    made: dict[str, Path] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
+
+
+def comparison_runs(system: Any, ctrl: Any, base: Any, cases: list[Any]) -> tuple[Any, Any, Any]:
+    """The paper's single case, (180°, 0°) → (90°, 45°): GF-LQR and its optimal LQR."""
+    from ..controller import gflqr_steps, static_q_steps
+    from ..rollout import simulate
+
+    start, target = (np.radians(v) for v in COMPARISON_CASE)
+    case = next(c for c in cases if np.allclose(c.start, start) and np.allclose(c.target, target))
+    ones = system.dyn.nominal_params
+    g = simulate(
+        gflqr_steps(system, ctrl.shape),
+        case.x0,
+        case.xstar,
+        ctrl.vector,
+        ones,
+        system.cfg.sim,
+        system.tau_max,
+    )
+    q = 10.0 ** base.log10_q[case.index]
+    lq = simulate(
+        static_q_steps(system), case.x0, case.xstar, q, ones, system.cfg.sim, system.tau_max
+    )
+    return case, g, lq
+
+
+def history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
+    """A run's training history: ``history.csv`` of a run directory, or beside a
+    shipped controller ``<name>.json`` its ``<name>_history.csv`` (as in ``models/``)."""
+    for candidate in (
+        run_dir / "history.csv",
+        run_dir / f"{Path(controller_path).stem}_history.csv",
+    ):
+        if candidate.is_file():
+            return candidate
+    found = sorted(run_dir.glob("*_history.csv"))
+    return found[0] if len(found) == 1 else None
+
+
+def check_study_dir(path: str | Path, option: str = "--robustness") -> Path:
+    """An existing robustness study folder (with its ``study.json`` or ``chunks/``)."""
+    p = input_dir(path, option)
+    if not ((p / "study.json").is_file() or (p / "chunks").is_dir()):
+        raise ArtifactError(f"{option}: '{p}' is not a robustness study (no study.json)")
+    return p
+
+
+def figures(
+    controller_path: str | Path,
+    out_dir: str | Path,
+    run_dir: str | Path | None = None,
+    robustness_dir: str | Path | None = None,
+    *,
+    ctrl_system: tuple[Any, Any] | None = None,
+    base: Any = None,
+) -> FiguresResult:
+    """Write every figure the inputs allow into ``out_dir``; say why the others are not.
+
+    ``ctrl_system`` and ``base`` let the report pass what it already built.
+    """
+    from .. import plots
+    from ..baseline import compute_baseline
+    from ..files import check_output_path
+    from ..robustness import merge_chunks
+    from ..scenarios import training_cases
+
+    run = input_dir(run_dir, "--run") if run_dir is not None else None
+    study = check_study_dir(robustness_dir) if robustness_dir is not None else None
+    out = output_dir(out_dir, "--out")
+    for name in FIGURES.values():
+        check_output_path(out / name)
+    ctrl, system = ctrl_system or controller_and_system(controller_path)
+    result = FiguresResult()
+    result.made["surfaces"] = plots.plot_surfaces(
+        ctrl.shape, ctrl.params, out / FIGURES["surfaces"]
+    )
+    cases = training_cases(system.cfg.cases)
+    base = base if base is not None else compute_baseline(system, cases)
+    case, g, lq = comparison_runs(system, ctrl, base, cases)
+    result.made["comparison"] = plots.plot_comparison(
+        g, lq, case.xstar, system.cfg.sim.dt, out / FIGURES["comparison"], tau_max=system.tau_max
+    )
+    history = history_file(run, controller_path) if run is not None else None
+    if history is not None:
+        result.made["history"] = plots.plot_training_history(history, out / FIGURES["history"])
+    elif run is None:
+        result.skipped["history"] = "no --run RUN_DIR given (a training run's history.csv)"
+    else:
+        result.skipped["history"] = f"no history.csv in '{run}'"
+    if study is not None:
+        table = merge_chunks(study)
+        result.made["robustness"] = plots.plot_robustness(table, out / FIGURES["robustness"])
+    else:
+        result.skipped["robustness"] = "no --robustness STUDY_DIR given"
+    return result

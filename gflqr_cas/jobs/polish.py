@@ -1,0 +1,91 @@
+"""``gflqr-cas polish``: greedy local search from a trained controller (a memetic polish)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..files import check_output_path
+from .progress import BarFactory, no_bars
+
+
+@dataclass
+class PolishResult:
+    """Scores before and after, sweeps done, cases below 1 and the file written."""
+
+    before: float
+    after: float
+    sweeps: int
+    cases_below_one: int
+    cases: int
+    path: Path
+
+
+def polish(
+    controller_path: str | Path,
+    out_path: str | Path,
+    *,
+    sweeps: int = 3,
+    seed: int = 0,
+    bars: BarFactory = no_bars,
+) -> PolishResult:
+    """Polish a controller's genes against its training cases; save a new controller.
+
+    The new file records where it came from by file name only (``polish.from``): a
+    controller file is shipped and shared, and must not carry this machine's paths.
+    """
+    from ..artifacts import load_controller, make_controller, save_controller
+    from ..baseline import compute_baseline
+    from ..scenarios import training_cases
+    from ..training import Evaluator, local_search
+    from .common import build
+
+    if sweeps < 1:
+        raise ConfigError(f"--sweeps must be a positive integer, got {sweeps}")
+    if seed < 0:
+        raise ConfigError(f"--seed must be a non-negative integer, got {seed}")
+    out = check_output_path(out_path)
+    ctrl = load_controller(controller_path)
+    system = build(ctrl.config)
+    n_cases = ctrl.training.get("n_cases")
+    cases = training_cases(ctrl.config.cases)
+    if isinstance(n_cases, int) and n_cases < len(cases):
+        cases = cases[:n_cases]
+    base = compute_baseline(system, cases)
+    evaluator = Evaluator(system, ctrl.shape, cases, base)
+    bar = bars("polish (genes tried)", "gene")
+
+    def progress(done: int, total: int, score: float) -> None:
+        bar.update(done, total, score=f"{score:.4f}")
+
+    t0 = time.monotonic()
+    try:
+        genes, score, history = local_search(
+            ctrl.shape, evaluator, ctrl.genes, sweeps=sweeps, seed=seed, progress=progress
+        )
+    finally:
+        bar.close()
+    ratios = evaluator.ratios(genes)[0]
+    training: dict[str, Any] = dict(ctrl.training)
+    training["polish"] = {
+        "from": Path(controller_path).name,
+        "sweeps": len(history) - 1,
+        "seed": seed,
+        "scores": history,
+        "seconds": round(time.monotonic() - t0, 1),
+    }
+    training["score"] = score
+    save_controller(make_controller(system, ctrl.shape, genes, training=training), out)
+    return PolishResult(
+        before=float(history[0]),
+        after=float(score),
+        sweeps=len(history) - 1,
+        cases_below_one=int(np.sum(ratios < 1)),
+        cases=len(cases),
+        path=out,
+    )

@@ -1,0 +1,238 @@
+"""``gflqr-cas report``: one Markdown and one self-contained HTML page of a run.
+
+The Markdown is rendered to HTML by markdown-it-py (CommonMark with tables); figures
+are embedded as ``data:`` URIs so that the page is one file to send.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import mimetypes
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ArtifactError
+from ..files import atomic_write_text
+from ..tables import Column, write_table
+from .common import controller_and_system, input_dir, output_dir
+from .figures import check_study_dir, figures
+
+#: Columns of the per-case table (``per_case.csv`` beside the report, and its Markdown).
+PER_CASE_COLUMNS = (
+    Column("case", int),
+    Column("label", str),
+    Column("J_gflqr", float, ".10g"),
+    Column("J_lqr", float, ".10g"),
+    Column("ratio", float, ".10g"),
+    Column("Ts_gflqr", float, ".10g"),
+    Column("Ts_lqr", float, ".10g"),
+    Column("IAC1_gflqr", float, ".10g"),
+    Column("IAC2_gflqr", float, ".10g"),
+    Column("IAC1_lqr", float, ".10g"),
+    Column("IAC2_lqr", float, ".10g"),
+    Column("settled_gflqr", bool),
+)
+
+_MD_KEYS = [c.name for c in PER_CASE_COLUMNS if c.name != "settled_gflqr"]
+
+
+def per_case_table(system: Any, ctrl: Any, base: Any = None) -> tuple[list[dict[str, Any]], Any]:
+    """J, J/J_LQR*, Ts and IACs of both controllers on every training case."""
+    from ..baseline import compute_baseline
+    from ..controller import gflqr_steps
+    from ..engine import Engine
+    from ..scenarios import case_arrays, training_cases
+
+    cases = training_cases(system.cfg.cases)
+    base = base if base is not None else compute_baseline(system, cases)
+    x0, xs = case_arrays(cases)
+    g = Engine(gflqr_steps(system, ctrl.shape), system.cfg.sim, system.tau_max).run(
+        x0, xs, ctrl.vector, np.ones(4)
+    )
+    rows = []
+    for i, c in enumerate(cases):
+        rows.append(
+            {
+                "case": i,
+                "label": c.label,
+                "J_gflqr": float(g.cost[i]),
+                "J_lqr": float(base.cost[i]),
+                "ratio": float(g.cost[i] / base.cost[i]),
+                "Ts_gflqr": float(g.ts[i]),
+                "Ts_lqr": float(base.ts[i]),
+                "IAC1_gflqr": float(g.iac[i, 0]),
+                "IAC2_gflqr": float(g.iac[i, 1]),
+                "IAC1_lqr": float(base.iac[i, 0]),
+                "IAC2_lqr": float(base.iac[i, 1]),
+                "settled_gflqr": bool(g.success[i]),
+            }
+        )
+    return rows, base
+
+
+def _history_reference_note(run_dir: Path, base: Any) -> list[str]:
+    """Say so when the run trained against another baseline than the report's."""
+    from ..baseline import Baseline
+
+    saved = run_dir / "baseline.json"
+    if not saved.is_file():
+        return []
+    try:
+        theirs = Baseline.from_json(json.loads(saved.read_text(encoding="utf-8")))
+    except (OSError, ValueError, KeyError, TypeError, RecursionError) as exc:
+        raise ArtifactError(f"'{saved}' is not a readable baseline table") from exc
+    if theirs.key == base.key:
+        return []
+    return [
+        "The history's scores are against the baseline the run trained with "
+        f"(mean J_LQR* = {theirs.cost.mean():.4f}); the other figures and tables use "
+        f"the current default baseline (mean J_LQR* = {base.cost.mean():.4f}).",
+        "",
+    ]
+
+
+def md_table(rows: list[dict[str, Any]], keys: list[str]) -> str:
+    """A Markdown table of ``rows`` (floats to 4 significant digits)."""
+    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for r in rows:
+        cells = [f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for k in keys]
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def render_html(markdown: str, images: dict[str, Path], title: str = "GF-LQR report") -> str:
+    """A self-contained HTML page of ``markdown``.
+
+    Each image the Markdown links by a file name found in ``images`` is embedded as a
+    ``data:`` URI; raw HTML in the Markdown is escaped, not passed through.
+    """
+    from markdown_it import MarkdownIt
+
+    md = MarkdownIt("commonmark", {"html": False}).enable("table")
+    by_name = {p.name: p for p in images.values()}
+    tokens = md.parse(markdown)
+    for block in tokens:
+        for token in block.children or []:
+            src = str(token.attrGet("src") or "") if token.type == "image" else ""
+            if src in by_name:
+                kind = mimetypes.guess_type(src)[0] or "image/png"
+                data = base64.b64encode(by_name[src].read_bytes()).decode()
+                token.attrSet("src", f"data:{kind};base64,{data}")
+    body = md.renderer.render(tokens, md.options, {})
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;}"
+        "table{border-collapse:collapse;font-size:12px}td,th{border:1px solid #ccc;padding:2px 6px}"
+        "img{max-width:100%}pre{background:#f4f4f4;padding:1em}"
+    )
+    return (
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{style}</style></head><body>{body}</body></html>\n"
+    )
+
+
+def _headline(ratios: np.ndarray, rob: dict[str, Any] | None) -> list[tuple[str, str, str]]:
+    from ..robustness import PAPER_DRAWS_PER_CASE, PAPER_SUCCESS
+    from .train import PAPER_CASES_BELOW_ONE, PAPER_SCORE
+
+    rows = [
+        ("mean J / J_LQR* (score)", f"{ratios.mean():.4f}", f"{PAPER_SCORE}"),
+        (
+            "cases with J < J_LQR*",
+            f"{int(np.sum(ratios < 1))}/{len(ratios)}",
+            f"{PAPER_CASES_BELOW_ONE}/88",
+        ),
+    ]
+    if rob:
+        for name, label in (
+            ("gflqr", "GF-LQR success under ±10 %"),
+            ("lqr", "optimal LQR success under ±10 %"),
+        ):
+            rows.append(
+                (label, f"{100 * rob['success'][name]:.2f} %", f"{100 * PAPER_SUCCESS[name]:.1f} %")
+            )
+        rows.append(
+            (
+                "robustness runs per controller",
+                f"{rob['runs'] // 2:,}",
+                f"{88 * PAPER_DRAWS_PER_CASE:,}",
+            )
+        )
+    return rows
+
+
+def _robustness_statistics(study: Path | None) -> tuple[dict[str, Any] | None, str]:
+    if study is None or not (study / "statistics.json").is_file():
+        return None, ""
+    try:
+        stats = json.loads((study / "statistics.json").read_text(encoding="utf-8"))
+        text = (study / "statistics.txt").read_text(encoding="utf-8")
+    except (OSError, ValueError, RecursionError) as exc:
+        raise ArtifactError(f"the statistics of study '{study}' are unreadable: {exc}") from exc
+    return stats, text
+
+
+def report(
+    run_dir: str | Path,
+    out_dir: str | Path | None = None,
+    robustness_dir: str | Path | None = None,
+    controller_path: str | Path | None = None,
+) -> tuple[Path, Path]:
+    """``gflqr-cas report``: ``report.md``, ``report.html`` and ``per_case.csv``.
+
+    Returns the Markdown and HTML paths.
+    """
+    from ..files import check_output_path
+
+    run = input_dir(run_dir, "RUN_DIR")
+    study = check_study_dir(robustness_dir) if robustness_dir is not None else None
+    ctrl_path = Path(controller_path) if controller_path else run / "best_controller.json"
+    out = output_dir(out_dir if out_dir is not None else run / "report", "--out")
+    paths = {name: check_output_path(out / name) for name in ("report.md", "report.html")}
+    csv_path = check_output_path(out / "per_case.csv")
+    ctrl, system = controller_and_system(ctrl_path)
+    rows, base = per_case_table(system, ctrl)
+    figs = figures(ctrl_path, out, run, study, ctrl_system=(ctrl, system), base=base).made
+    ratios = np.array([r["ratio"] for r in rows])
+    rob, rob_text = _robustness_statistics(study)
+    training = ctrl.training
+    settings = training.get("settings", {})
+    md = [
+        "# GF-LQR report",
+        "",
+        f"Controller: `{ctrl_path}` (generation {training.get('generation', '?')}, "
+        f"{training.get('evaluations', '?')} chromosome evaluations; GA settings "
+        + ", ".join(f"{k} {v}" for k, v in settings.items())
+        + ").",
+        "",
+        f"Reference: per-case optimal static LQR, mean J_LQR* = {base.cost.mean():.4f} "
+        f"(baseline `{base.key}`, budget up to {base.settings.budget:,} runs per case).",
+        "",
+        "## Ours against the paper",
+        "",
+        "| quantity | ours | paper |",
+        "|---|---|---|",
+        *[f"| {a} | {b} | {c} |" for a, b, c in _headline(ratios, rob)],
+        "",
+    ]
+    for name, title in (
+        ("history", "Training history"),
+        ("surfaces", "FIS control surfaces"),
+        ("comparison", "Single case (180°, 0°) → (90°, 45°)"),
+        ("robustness", "Robustness"),
+    ):
+        if name in figs:
+            md += [f"## {title}", "", f"![{title}]({figs[name].name})", ""]
+        if name == "history" and name in figs:
+            md += _history_reference_note(run, base)
+    if rob_text:
+        md += ["## Robustness statistics", "", "```", rob_text.rstrip(), "```", ""]
+    md += ["## Per case", "", md_table(rows, _MD_KEYS), ""]
+    text = "\n".join(md)
+    write_table(csv_path, PER_CASE_COLUMNS, rows)
+    atomic_write_text(paths["report.md"], text)
+    atomic_write_text(paths["report.html"], render_html(text, figs))
+    return paths["report.md"], paths["report.html"]

@@ -1,0 +1,463 @@
+"""``gflqr-cas train``: settings → baseline → GA → a run directory with results.
+
+A run directory holds ``config.json`` (every setting), ``checkpoint.pkl`` (after
+every generation), ``baseline.json`` (the run's own J_LQR*, reused on resume),
+``baseline.csv``, ``history.csv``, ``best_controller.json`` (the best tree so far, as
+a controller file), ``best_ratios.csv``, ``history.png`` and ``summary.json``.
+
+The steps are small functions over one :class:`TrainRequest`; everything that
+touches the run directory itself (create, lock, ``config.json``, resume checks,
+checkpoint) sits in :class:`RunDirectory`, the one seam to swap.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomllib
+
+from ..errors import ConfigError
+from ..files import DirectoryLock, atomic_write_json
+from ..tables import Column, write_table
+from .baseline import computed_baseline, write_baseline_csv
+from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
+from .presets import DEFAULT_PRESET, PRESETS
+from .progress import BarFactory, no_bars
+
+PAPER_SCORE = 0.815
+PAPER_CASES_BELOW_ONE = 86
+
+__all__ = ["PRESETS", "RunDirectory", "TrainRequest", "TrainResult", "resolve_settings", "train"]
+
+Echo = Callable[[str], None]
+
+_TRAIN_KEYS = ("preset", "pop_size", "islands", "generations", "seed", "symmetry")
+
+
+@dataclass(frozen=True)
+class TrainRequest:
+    """Everything a user asks of one ``train`` (flags left ``None`` were not given)."""
+
+    preset: str | None = None
+    pop_size: int | None = None
+    islands: int | None = None
+    generations: int | None = None
+    seed: int | None = None
+    symmetry: str | None = None
+    out_dir: Path | None = None
+    resume_dir: Path | None = None
+    dask_address: str | None = None
+    n_cases: int | None = None
+    baseline_generations: int | None = None
+    config_path: str | None = None
+    urdf: str | None = None
+    gravity: FloatSeq | None = None
+    tau_max: FloatSeq | None = None
+
+    def check(self) -> None:
+        """Refuse values no run can use, naming the option, before any work."""
+        if self.seed is not None and self.seed < 0:
+            raise ConfigError(f"--seed must be a non-negative integer, got {self.seed}")
+        if self.baseline_generations is not None and self.baseline_generations < 1:
+            raise ConfigError(
+                "--baseline-generations must be a positive integer, "
+                f"got {self.baseline_generations}"
+            )
+        if self.n_cases is not None and self.n_cases < 1:
+            raise ConfigError(f"--cases must be a positive integer, got {self.n_cases}")
+        if self.dask_address:
+            check_dask_address(self.dask_address)
+
+
+@dataclass
+class TrainResult:
+    """Where the run is and how it ended."""
+
+    run_dir: Path
+    summary: dict[str, Any]
+    interrupted: bool
+
+
+def _train_table(config_path: str | None) -> dict[str, Any]:
+    if not config_path:
+        return {}
+    try:
+        data = tomllib.loads(Path(config_path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"config file '{config_path}' cannot be read: {exc}") from exc
+    table = data.get("train", {})
+    if not isinstance(table, dict):
+        raise ConfigError("[train] must be a table")
+    for key in table:
+        if key not in _TRAIN_KEYS:
+            raise ConfigError(
+                f"unknown setting '{key}' in [train]; known: {', '.join(sorted(_TRAIN_KEYS))}"
+            )
+    return table
+
+
+def resolve_settings(
+    preset: str | None,
+    overrides: dict[str, int | str | None],
+    config_path: str | None,
+    previous: dict[str, Any] | None = None,
+) -> Any:
+    """Preset, then the run's saved settings, then the TOML [train] table, then flags."""
+    from ..training import GASettings
+
+    table = _train_table(config_path)
+    name = preset or table.get("preset") or DEFAULT_PRESET
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset '{name}'; known: {', '.join(PRESETS)}")
+    preset_values: dict[str, Any] = dict(PRESETS[name])
+    values = asdict(GASettings(**preset_values))
+    if previous:
+        # A resumed run is what it was; a setting its config.json predates has the
+        # value it had then (the dataclass default), not the preset's.
+        values = asdict(GASettings())
+        values.update({k: previous[k] for k in values if k in previous})
+    values.update({k: v for k, v in table.items() if k != "preset"})
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return GASettings(**values)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> dict[str, Any]:
+    """Headline figures of a run, beside the paper's.
+
+    ``wall_seconds`` is this session's wall time from the job's start (arm, baseline,
+    GA, results); ``training_seconds`` the GA's time over every session of the run.
+    """
+    return {
+        "generation": state.generation,
+        "generations": settings.generations,
+        "score": float(ratios.mean()),
+        "cases_below_one": int(np.sum(ratios < 1.0)),
+        "cases": len(ratios),
+        "evaluations": state.evaluations,
+        "wall_seconds": round(seconds, 1),
+        "training_seconds": round(state.seconds, 1),
+        "paper_score": PAPER_SCORE,
+        "paper_cases_below_one": PAPER_CASES_BELOW_ONE,
+        "settings": asdict(settings),
+    }
+
+
+# -- the run-directory seam -------------------------------------------------------------
+# Everything train does to the run directory itself (create it, lock it, config.json,
+# the resume checks, where the checkpoint and the run's baseline live) is this class.
+# The `reliability` branch writes gflqr_cas/rundir.py (run-directory lock, a pickle-free
+# checkpoint, resume that refuses changed settings); the lead swaps it in here at merge.
+
+
+@dataclass
+class RunDirectory:
+    """An open (created or resumed) run directory, locked while the run goes."""
+
+    path: Path
+    resume: bool
+    previous: dict[str, Any] | None
+    lock: DirectoryLock
+
+    @staticmethod
+    def saved_config(request: TrainRequest) -> dict[str, Any] | None:
+        """The ``config.json`` of the run to resume (``None`` for a fresh run)."""
+        if request.resume_dir is None:
+            return None
+        path = Path(request.resume_dir)
+        saved = path / "config.json"
+        if not saved.is_file():
+            raise ConfigError(f"'{path}' is not a training run directory (no config.json)")
+        try:
+            previous = json.loads(saved.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+            raise ConfigError(f"'{saved}' is not a readable run configuration") from exc
+        if not isinstance(previous, dict) or not isinstance(previous.get("ga"), dict):
+            raise ConfigError(f"'{saved}' is not a gflqr-cas run configuration")
+        return previous
+
+    @staticmethod
+    def effective_request(request: TrainRequest, previous: dict[str, Any] | None) -> TrainRequest:
+        """On resume, the run's own case count and baseline budget (as it was)."""
+        if previous is None:
+            return request
+        return replace(
+            request,
+            n_cases=previous.get("n_cases"),
+            baseline_generations=previous.get("baseline_generations", request.baseline_generations),
+        )
+
+    @staticmethod
+    def check_resume(previous: dict[str, Any] | None, settings: Any) -> None:
+        """Only the number of generations may change when a run goes on."""
+        from ..training import GASettings
+
+        if previous is None:
+            return
+        # A setting the run's config.json predates had its dataclass default.
+        defaults = asdict(GASettings())
+        for key in ("pop_size", "islands", "seed", "symmetry"):
+            was = previous["ga"].get(key, defaults[key])
+            if getattr(settings, key) != was:
+                raise ConfigError(
+                    f"--resume continues the run as it was: its {key} is {was!r}, "
+                    f"not {getattr(settings, key)!r}"
+                )
+
+    @classmethod
+    def open(cls, request: TrainRequest, previous: dict[str, Any] | None) -> RunDirectory:
+        """Create (or, on resume, check) the run directory and lock it."""
+        from ..training import CHECKPOINT, load_checkpoint
+
+        if request.resume_dir is not None:
+            path = Path(request.resume_dir)
+        else:
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            path = Path(request.out_dir) if request.out_dir else Path("runs") / f"train-{stamp}"
+            output_dir(path, "--out")
+        lock = DirectoryLock(path)
+        lock.acquire()
+        try:
+            if previous is not None:
+                load_checkpoint(path)  # fail early, with its message, if it is unusable
+            elif (path / CHECKPOINT).exists():
+                raise ConfigError(
+                    f"'{path}' already holds a run; use --resume {path} to continue it"
+                )
+        except BaseException:
+            lock.release()
+            raise
+        return cls(path, previous is not None, previous, lock)
+
+    def close(self) -> None:
+        """Release the lock."""
+        self.lock.release()
+
+    def write_config(self, record: dict[str, Any]) -> None:
+        """``config.json``: every setting of the run."""
+        atomic_write_json(self.path / "config.json", record)
+
+    def saved_baseline(self, n_cases: int) -> Any:
+        """The run's own baseline on resume (``None`` for a fresh run or none saved)."""
+        from ..baseline import Baseline
+
+        saved = self.path / "baseline.json"
+        if not (self.resume and saved.is_file()):
+            return None
+        try:
+            base = Baseline.from_json(json.loads(saved.read_text(encoding="utf-8")))
+        except (OSError, ValueError, KeyError, TypeError, RecursionError) as exc:
+            raise ConfigError(f"'{saved}' is not a readable baseline table") from exc
+        if len(base.cost) != n_cases:
+            raise ConfigError(f"'{saved}' has {len(base.cost)} cases, the run {n_cases}")
+        return base
+
+    def save_baseline(self, base: Any) -> None:
+        """``baseline.json`` (reused on resume) and ``baseline.csv``."""
+        atomic_write_json(self.path / "baseline.json", base.to_json())
+
+
+# -- the steps ---------------------------------------------------------------------------
+
+
+def _cases(system: Any, n_cases: int | None) -> list[Any]:
+    from ..scenarios import training_cases
+
+    cases = training_cases(system.cfg.cases)
+    if n_cases is not None:
+        if not 1 <= n_cases <= len(cases):
+            raise ConfigError(f"--cases must be between 1 and {len(cases)}, got {n_cases}")
+        cases = cases[:n_cases]
+    return cases
+
+
+def _baseline(
+    run: RunDirectory,
+    system: Any,
+    cases: list[Any],
+    baseline_generations: int | None,
+    echo: Echo,
+    bars: BarFactory,
+) -> Any:
+    """The run's reference J_LQR*: its own on resume, else computed (or cached)."""
+    from ..baseline import BaselineSettings
+
+    # A run keeps its own baseline: resuming scores children against the same J_LQR*
+    # as the checkpointed parents, even if the default baseline changed meanwhile.
+    base = run.saved_baseline(len(cases))
+    if base is not None:
+        echo(f"baseline: the run's own ({run.path / 'baseline.json'})")
+    else:
+        settings = BaselineSettings()
+        if baseline_generations is not None:
+            settings = replace(settings, generations=baseline_generations)
+        base = computed_baseline(
+            system, cases, settings, bars=bars, desc="baseline: optimal LQR per case"
+        )
+        run.save_baseline(base)
+    write_baseline_csv(base, run.path / "baseline.csv")
+    echo(
+        f"baseline: mean optimal-LQR J = {base.cost.mean():.4f}, "
+        f"settled {int(base.success.sum())}/{len(cases)}"
+    )
+    return base
+
+
+def _ga_progress(bars: BarFactory) -> tuple[Callable[[Any, Any], None], Callable[[], None]]:
+    bar = bars("GA", "gen")
+
+    def progress(state: Any, settings: Any) -> None:
+        last = state.history[-1]
+        bar.update(
+            state.generation,
+            settings.generations,
+            best=f"{state.best_score:.4f}",
+            mean=f"{last['mean']:.4f}",
+        )
+
+    return progress, bar.close
+
+
+def _best_controller_saver(
+    run: RunDirectory, system: Any, shape: Any, genome: Any, settings: Any, n_cases: int
+) -> Callable[[Any], None]:
+    from ..artifacts import make_controller, save_controller
+
+    def on_generation(state: Any) -> None:
+        ctrl = make_controller(
+            system,
+            shape,
+            genome.expand(state.best_genes)[0],
+            training={
+                "generation": state.generation,
+                "score": state.best_score,
+                "settings": asdict(settings),
+                "n_cases": n_cases,
+                "evaluations": state.evaluations,
+            },
+        )
+        save_controller(ctrl, run.path / "best_controller.json")
+
+    return on_generation
+
+
+RATIO_COLUMNS = (Column("case", int), Column("label", str), Column("ratio", float, ".6f"))
+
+
+def _write_results(
+    run: RunDirectory,
+    system: Any,
+    shape: Any,
+    genome: Any,
+    cases: list[Any],
+    base: Any,
+    outcome: Any,
+    settings: Any,
+    t0: float,
+) -> dict[str, Any]:
+    """``summary.json``, ``best_ratios.csv`` and ``history.png`` of the best tree."""
+    from ..training import Evaluator
+
+    best = genome.expand(outcome.state.best_genes)[0]
+    ratios = Evaluator(system, shape, cases, base).ratios(best)[0]
+    rows = [
+        {"case": c.index, "label": c.label, "ratio": float(r)}
+        for c, r in zip(cases, ratios, strict=True)
+    ]
+    write_table(run.path / "best_ratios.csv", RATIO_COLUMNS, rows)
+    try:
+        from ..plots import plot_training_history
+
+        plot_training_history(run.path / "history.csv", run.path / "history.png")
+    except ImportError:
+        pass
+    summary = summarise(outcome.state, ratios, time.monotonic() - t0, settings)
+    summary["interrupted"] = outcome.interrupted
+    atomic_write_json(run.path / "summary.json", summary)
+    return summary
+
+
+def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_bars) -> TrainResult:
+    """Run (or resume) a training job; see ``gflqr-cas train --help``.
+
+    Returns the run directory, its summary and whether Ctrl-C/SIGTERM stopped it
+    (then the checkpoint holds the last complete generation).
+    """
+    from ..fuzzy import TreeShape
+    from ..genome import Genome
+    from ..training import run_training
+
+    t0 = time.monotonic()
+    request.check()
+    overrides: dict[str, int | str | None] = {k: getattr(request, k) for k in _TRAIN_KEYS[1:]}
+    cfg = model_config(request.config_path, request.urdf, request.gravity, request.tau_max)
+    previous = RunDirectory.saved_config(request)
+    req = RunDirectory.effective_request(request, previous)
+    settings = resolve_settings(
+        req.preset, overrides, req.config_path, previous["ga"] if previous else None
+    )
+    RunDirectory.check_resume(previous, settings)
+    system = build(cfg)
+    cases = _cases(system, req.n_cases)
+    shape = TreeShape()
+    # Every check above runs before anything is created or locked.
+    run = RunDirectory.open(request, previous)
+    try:
+        run.write_config(
+            {
+                "ga": asdict(settings),
+                "config": cfg.to_dict(),
+                "tree_shape": asdict(shape),
+                "n_cases": req.n_cases,
+                "baseline_generations": req.baseline_generations,
+            }
+        )
+        echo(f"run directory = {run.path}")
+        base = _baseline(run, system, cases, req.baseline_generations, echo, bars)
+        genome = Genome(shape, settings.symmetry)
+        if settings.symmetry != "none" and any(g != 0.0 for g in cfg.plant.gravity):
+            echo(
+                f"note: --symmetry {settings.symmetry} assumes mirror-image cases behave "
+                "alike, which gravity breaks; --symmetry none searches the full tree"
+            )
+        progress, close_bar = _ga_progress(bars)
+        with dask_pool(req.dask_address) as map_fn:
+            try:
+                outcome = run_training(
+                    system,
+                    shape,
+                    cases,
+                    base,
+                    settings,
+                    run.path,
+                    resume=run.resume,
+                    map=map_fn,
+                    progress=progress,
+                    on_generation=_best_controller_saver(
+                        run, system, shape, genome, settings, len(cases)
+                    ),
+                )
+            finally:
+                close_bar()
+        summary = _write_results(run, system, shape, genome, cases, base, outcome, settings, t0)
+    finally:
+        run.close()
+    state_word = "interrupted at" if outcome.interrupted else "finished"
+    echo(f"{state_word} generation {outcome.state.generation}/{settings.generations}")
+    echo(f"score = {summary['score']:.4f} (paper: {PAPER_SCORE})")
+    echo(
+        f"cases below 1 = {summary['cases_below_one']}/{len(cases)} "
+        f"(paper: {PAPER_CASES_BELOW_ONE}/88)"
+    )
+    echo(f"controller = {run.path / 'best_controller.json'}")
+    if outcome.interrupted:
+        echo(f"resume with: gflqr-cas train --resume {run.path}")
+    return TrainResult(run.path, summary, outcome.interrupted)
