@@ -82,17 +82,7 @@ class GASettings:
             raise ValueError(f"pop_size must be at least 4, got {self.pop_size}")
 
 
-PRESETS: dict[str, GASettings] = {
-    # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
-    # baseline for the paper's arm ships with the package), and below 1 (better than
-    # per-case optimal static LQR on average). It searches mirror-symmetric trees:
-    # with few generations the full 222-gene search is a lottery (1.08 and 0.91 after
-    # 250 generations for seeds 0 and 1), the 116-gene odd-symmetric one less so; 250
-    # generations still gave 0.90, 0.91 and 0.997, hence 800 (see docs/design.md).
-    "quick": GASettings(pop_size=24, islands=4, generations=800, symmetry="odd"),
-    # The paper's run: 112 chromosomes, 4 populations, 1,500 generations, full tree.
-    "paper": GASettings(pop_size=112, islands=4, generations=1500),
-}
+# The presets (sizes per named run) are data in gflqr_cas/jobs/presets.py.
 
 
 @dataclass

@@ -20,7 +20,9 @@ def test_simulate_prints_name_value_lines(capsys) -> None:
     values = dict(line.split(" = ", 1) for line in lines)
     assert {"Ts", "IAC1", "IAC2", "J", "success"} <= values.keys()
     assert values["success"] == "True"
-    ts, iac1, iac2, j = (float(values[k]) for k in ("Ts", "IAC1", "IAC2", "J"))
+    # Values carry their units: seconds for Ts and J, N·m·s for the IACs.
+    assert values["Ts"].endswith(" s") and values["IAC1"].endswith(" N·m·s")
+    ts, iac1, iac2, j = (float(values[k].split()[0]) for k in ("Ts", "IAC1", "IAC2", "J"))
     assert j == pytest.approx(ts + iac1 / 400 + iac2 / 150, rel=1e-5)
 
 
@@ -29,6 +31,7 @@ def test_simulate_json_and_plot(capsys, tmp_path: Path) -> None:
     assert main([*SIM, "--json", "--plot", str(png)]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["success"] is True and data["steps"] > 0
+    assert data["units"]["IAC1"] == "N·m·s"
     assert png.stat().st_size > 20_000
 
 

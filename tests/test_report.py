@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from gflqr_cas import workflows
+from gflqr_cas import baseline
 from gflqr_cas.baseline import BaselineSettings, compute_baseline
 from gflqr_cas.cli import main
 
@@ -42,7 +42,7 @@ def run_dir(tmp_path_factory) -> Path:
 
 def test_report_has_headline_figures_and_every_case(run_dir, tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(
-        workflows, "compute_baseline", lambda system, cases: compute_baseline(system, cases, CHEAP)
+        baseline, "compute_baseline", lambda system, cases: compute_baseline(system, cases, CHEAP)
     )
     out = tmp_path / "report"
     assert main(["report", str(run_dir), "-o", str(out)]) == 0

@@ -68,12 +68,12 @@ def test_three_plus_resume_three_equals_six(straight, tmp_path, monkeypatch) -> 
     assert len(_history(run)) == 4
     # Resuming scores against the run's own baseline.json, never a recomputed one
     # (the default baseline may have changed since the run started).
-    import gflqr_cas.pipeline as pipeline
+    import gflqr_cas.baseline as baseline
 
     def refuse(*args: object, **kwargs: object) -> None:
         raise AssertionError("resume recomputed the baseline")
 
-    monkeypatch.setattr(pipeline, "compute_baseline", refuse)
+    monkeypatch.setattr(baseline, "compute_baseline", refuse)
     assert main(["train", "--resume", str(run), "--generations", "6"]) == 0
     assert _history(run) == straight
 
@@ -146,14 +146,14 @@ def test_bad_train_arguments_give_one_line_errors(tmp_path, capsys) -> None:
 
 
 def test_quick_preset_is_the_default() -> None:
-    from gflqr_cas.pipeline import resolve_settings
-    from gflqr_cas.training import PRESETS
+    from gflqr_cas.jobs.train import PRESETS, resolve_settings
+    from gflqr_cas.training import GASettings
 
-    assert resolve_settings(None, {}, None) == PRESETS["quick"]
+    assert resolve_settings(None, {}, None) == GASettings(**PRESETS["quick"])
     paper = resolve_settings("paper", {}, None)
     assert (paper.pop_size, paper.islands, paper.generations) == (112, 4, 1500)
     assert resolve_settings("paper", {"generations": 10}, None).generations == 10
-    assert np.isfinite(PRESETS["quick"].generations)
+    assert np.isfinite(PRESETS["quick"]["generations"])
 
 
 def test_local_search_finds_a_separable_optimum() -> None:

@@ -65,7 +65,11 @@ def computed_baseline(
     bar = bars(desc, "gen")
     try:
         return compute_baseline(
-            system, cases, settings, cache=cache, progress=lambda d, t: bar.update(d, t)
+            system,
+            cases=cases,
+            settings=settings,
+            cache=cache,
+            progress=lambda d, t: bar.update(d, t),
         )
     finally:
         bar.close()

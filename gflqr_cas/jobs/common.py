@@ -101,8 +101,15 @@ def figure_path(path: str | Path, option: str) -> Path:
     A name without a suffix gets ``.png`` (what matplotlib does, so the path printed is
     the file written); a suffix matplotlib cannot write is named as an error.
     """
+    from ..files import check_output_path
+
     p = Path(path)
     if not p.suffix:
+        if p.exists() or p.is_symlink():
+            # Something is there already (a device, a folder, a file): the user named
+            # it, so it is checked as named, never silently swapped for 'name.png'.
+            check_output_path(p)
+            raise ConfigError(f"{option}: '{p}' has no figure format suffix (e.g. .png)")
         p = p.with_name(p.name + ".png")
     fmt = p.suffix[1:].lower()
     if fmt not in FIGURE_FORMATS:
@@ -110,8 +117,6 @@ def figure_path(path: str | Path, option: str) -> Path:
             f"{option}: unknown figure format '{p.suffix}' of '{p}'; "
             f"known: {', '.join(FIGURE_FORMATS)}"
         )
-    from ..files import check_output_path
-
     return check_output_path(p)
 
 

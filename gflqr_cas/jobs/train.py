@@ -391,11 +391,11 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
     Returns the run directory, its summary and whether Ctrl-C/SIGTERM stopped it
     (then the checkpoint holds the last complete generation).
     """
+    t0 = time.monotonic()
     from ..fuzzy import TreeShape
     from ..genome import Genome
     from ..training import run_training
 
-    t0 = time.monotonic()
     request.check()
     overrides: dict[str, int | str | None] = {k: getattr(request, k) for k in _TRAIN_KEYS[1:]}
     cfg = model_config(request.config_path, request.urdf, request.gravity, request.tau_max)
