@@ -51,6 +51,8 @@ def _fails(args: list[str], capsys, code: int, *needles: str) -> str:
         (["train", "--seed", "-1"], 1, ["--seed", "-1"]),
         (["train", "--baseline-generations", "0"], 1, ["--baseline-generations", "got 0"]),
         (["train", "--dask", "tcp://host:port:9"], 1, ["--dask", "malformed"]),
+        (["train", "--resume", "r", "--cases", "3"], 1, ["--cases", "--resume"]),
+        (["train", "--resume", "r", "--out", "o"], 1, ["--out", "--resume"]),
         (["robustness", CTRL, "--dask", "::"], 1, ["--dask", "malformed"]),
         ([*SIM, "--plot", "run.xyz"], 1, ["--plot", "unknown figure format '.xyz'"]),
         (["plot", CTRL, "--run", "/nonexistent"], 1, ["--run", "/nonexistent", "does not exist"]),

@@ -58,3 +58,21 @@ def test_report_has_headline_figures_and_every_case(run_dir, tmp_path, monkeypat
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 3
     assert "<table>" in html
+
+
+def test_render_html_embeds_images_and_escapes_html(tmp_path) -> None:
+    from gflqr_cas.jobs.report import render_html
+
+    png = tmp_path / "fig.png"
+    png.write_bytes(b"\x89PNG fake bytes")
+    page = render_html(
+        "# Title\n\n![A figure](fig.png)\n\n| a | b |\n|---|---|\n| 1 | <b>x</b> |\n\n`code`\n",
+        {"fig": png},
+    )
+    import base64
+
+    assert f"data:image/png;base64,{base64.b64encode(png.read_bytes()).decode()}" in page
+    assert "<h1>Title</h1>" in page and "<table>" in page and "<td>1</td>" in page
+    assert "&lt;b&gt;x&lt;/b&gt;" in page and "<b>x</b>" not in page
+    assert "<code>code</code>" in page
+    assert 'src="fig.png"' not in page

@@ -73,6 +73,17 @@ class TrainRequest:
             raise ConfigError(f"--cases must be a positive integer, got {self.n_cases}")
         if self.dask_address:
             check_dask_address(self.dask_address)
+        if self.resume_dir is not None:
+            # A resumed run keeps its folder, preset and cases; saying otherwise is a mistake.
+            for option, value in (
+                ("--out", self.out_dir),
+                ("--preset", self.preset),
+                ("--cases", self.n_cases),
+            ):
+                if value is not None:
+                    raise ConfigError(
+                        f"{option} cannot be given with --resume: the run goes on as it was"
+                    )
 
 
 @dataclass
