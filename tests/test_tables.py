@@ -16,7 +16,7 @@ COLUMNS = (Column("case", int), Column("label", str), Column("J", float, ".4f"),
 def test_round_trip_with_fixed_formats(tmp_path: Path) -> None:
     rows = [
         {"case": 0, "label": "(180,0)->(90,45)", "J": 1.23456789, "ok": True},
-        {"case": 1, "label": "a, \"quoted\" label", "J": 2.0, "ok": False},
+        {"case": 1, "label": 'a, "quoted" label', "J": 2.0, "ok": False},
     ]
     path = write_table(tmp_path / "t.csv", COLUMNS, rows)
     # An independent reader sees the formatted text, RFC 4180 quoting included.
