@@ -241,7 +241,11 @@ def explain(controller: str, trace: bool, start: str, target: str, out_path: str
 )
 @click.option("--robustness", "rob_dir", type=click.Path(), help="Robustness study directory.")
 def plot(controller: str, out_dir: str, run_dir: str | None, rob_dir: str | None) -> int:
-    """Figures of docs/conventions.md §8: surfaces, single case, history, robustness."""
+    """Draw the figures (docs/conventions.md §8) and say which were skipped and why.
+
+    Surfaces and the single-case comparison always; the training history with --run;
+    the robustness figure with --robustness.
+    """
     from .jobs.figures import figures
 
     result = figures(controller, out_dir, _path(run_dir), _path(rob_dir))
@@ -374,6 +378,9 @@ def main(argv: list[str] | None = None) -> int:
             return 130
         return _error(f"a file ended early ({exc.__cause__ or 'end of file'})", 1)
     except click.UsageError as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":  # bare `gflqr-cas`: the help, not an error
+            click.echo(exc.format_message())
+            return 2
         return _error(exc.format_message(), 2)
     except click.ClickException as exc:
         return _error(exc.format_message(), exc.exit_code or 1)

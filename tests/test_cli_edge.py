@@ -234,3 +234,29 @@ def test_fresh_run_summary_has_the_real_wall_time(tmp_path) -> None:
     ratios = read_table(run / "best_ratios.csv", [Column("case", int), Column("ratio", float)])
     assert [r["case"] for r in ratios] == [0, 1, 2]
     assert summary["score"] == pytest.approx(sum(float(r["ratio"]) for r in ratios) / 3, abs=1e-5)
+
+
+def test_robustness_study_resumes_as_it_was(tmp_path, capsys) -> None:
+    study = tmp_path / "study"
+    assert main(["robustness", CTRL, "--draws-per-case", "1", "--out", str(study)]) == 0
+    first = capsys.readouterr().out
+    assert f"study directory = {study}" in first and "for 176 runs" in first
+    stats = json.loads((study / "statistics.json").read_text())
+    meta = json.loads((study / "study.json").read_text())
+    assert meta["controller"] == "gflqr_planar2dof.json"  # no machine path in a shared folder
+    # Resuming a finished study recomputes nothing and gives the same statistics.
+    assert main(["robustness", CTRL, "--resume", str(study), "--draws-per-case", "1"]) == 0
+    capsys.readouterr()
+    again = json.loads((study / "statistics.json").read_text())
+    assert again["success"] == stats["success"] and again["runs"] == 176
+    _fails(["robustness", CTRL, "--resume", str(study), "--spread", "0.2"], capsys, 1, "--spread")
+
+
+def test_a_run_directory_in_use_is_refused(tmp_path, capsys) -> None:
+    from gflqr_cas.files import DirectoryLock
+
+    run = tmp_path / "busy"
+    run.mkdir()
+    with DirectoryLock(run):  # another gflqr-cas process, as far as train can tell
+        _fails(["train", "--cases", "3", "--out", str(run)], capsys, 1, "in use")
+    assert not (run / "config.json").exists()
