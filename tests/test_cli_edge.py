@@ -217,7 +217,7 @@ def test_train_help_states_the_presets_symmetry(capsys) -> None:
     assert "quick: odd, paper: none" in text
 
 
-def test_fresh_run_summary_has_the_real_wall_time(tmp_path) -> None:
+def test_fresh_run_summary_has_the_real_wall_time(tmp_path, capsys) -> None:
     run = tmp_path / "run"
     args = ["train", "--cases", "3", "--pop-size", "4", "--islands", "2"]
     args += ["--baseline-generations", "3", "--generations", "2", "--out", str(run)]
@@ -234,6 +234,9 @@ def test_fresh_run_summary_has_the_real_wall_time(tmp_path) -> None:
     ratios = read_table(run / "best_ratios.csv", [Column("case", int), Column("ratio", float)])
     assert [r["case"] for r in ratios] == [0, 1, 2]
     assert summary["score"] == pytest.approx(sum(float(r["ratio"]) for r in ratios) / 3, abs=1e-5)
+    capsys.readouterr()
+    # Going on to fewer generations than the run has done is refused, not "2/1".
+    _fails(["train", "--resume", str(run), "--generations", "1"], capsys, 1, "--generations 1")
 
 
 def test_robustness_study_resumes_as_it_was(tmp_path, capsys) -> None:

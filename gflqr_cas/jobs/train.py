@@ -224,7 +224,9 @@ class RunDirectory:
                 )
 
     @classmethod
-    def open(cls, request: TrainRequest, previous: dict[str, Any] | None) -> RunDirectory:
+    def open(
+        cls, request: TrainRequest, previous: dict[str, Any] | None, settings: Any
+    ) -> RunDirectory:
         """Create (or, on resume, check) the run directory and lock it."""
         from ..training import CHECKPOINT, load_checkpoint
 
@@ -238,7 +240,13 @@ class RunDirectory:
         lock.acquire()
         try:
             if previous is not None:
-                load_checkpoint(path)  # fail early, with its message, if it is unusable
+                # Fail early, with its message, if the checkpoint is unusable.
+                done = load_checkpoint(path).generation
+                if done > settings.generations:
+                    raise ConfigError(
+                        f"--generations {settings.generations} is below the {done} "
+                        f"generations the run in '{path}' has done"
+                    )
             elif (path / CHECKPOINT).exists():
                 raise ConfigError(
                     f"'{path}' already holds a run; use --resume {path} to continue it"
@@ -272,7 +280,7 @@ class RunDirectory:
         return base
 
     def save_baseline(self, base: Any) -> None:
-        """``baseline.json`` (reused on resume) and ``baseline.csv``."""
+        """``baseline.json``: the run's J_LQR*, reused on resume."""
         atomic_write_json(self.path / "baseline.json", base.to_json())
 
 
@@ -420,7 +428,7 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
     cases = _cases(system, req.n_cases)
     shape = TreeShape()
     # Every check above runs before anything is created or locked.
-    run = RunDirectory.open(request, previous)
+    run = RunDirectory.open(request, previous, settings)
     try:
         run.write_config(
             {
