@@ -39,6 +39,32 @@ _STATE_LABELS = (
 )
 
 
+def _compressed_time_axis(ax: Any, t_break: float, t_end: float, share: float = 0.3) -> None:
+    """Linear time up to ``t_break``, then compressed so ``[t_break, t_end]`` takes ``share``.
+
+    The transient stays legible while the whole horizon is drawn; the compressed part
+    is shaded and has its own ticks, so no time is misread.
+    """
+    c = share / (1.0 - share) * t_break / max(t_end - t_break, 1e-12)
+
+    def forward(t: Any) -> Any:
+        t = np.asarray(t, dtype=np.float64)
+        return np.where(t <= t_break, t, t_break + (t - t_break) * c)
+
+    def inverse(u: Any) -> Any:
+        u = np.asarray(u, dtype=np.float64)
+        return np.where(u <= t_break, u, t_break + (u - t_break) / c)
+
+    ax.set_xscale("function", functions=(forward, inverse))
+    ax.set_xlim(0.0, t_end)
+    step = 0.25 if t_break <= 2.0 else 0.5
+    left = np.arange(0.0, t_break - 1e-9, step)
+    right = np.arange(t_break + 2.0, t_end + 1e-9, 2.0)
+    ax.set_xticks(np.concatenate([left, [t_break], right]))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    ax.axvspan(t_break, t_end, color="0.93", zorder=0, lw=0)
+
+
 def plot_trajectories(
     runs: Mapping[str, RolloutResult],
     xstar: np.ndarray,
@@ -46,6 +72,10 @@ def plot_trajectories(
     path: str | Path,
     title: str = "",
     tau_max: ArrayLike | None = None,
+    *,
+    settled: Mapping[str, float] | None = None,
+    tol: float | None = None,
+    t_break: float | None = None,
 ) -> Path:
     """States and applied torques of one or more runs of the same case, one figure.
 
@@ -63,6 +93,14 @@ def plot_trajectories(
         Figure title.
     tau_max : array_like, shape (2,), optional
         Torque limits (N m), drawn as dotted lines on the torque axes.
+    settled : mapping of str to float, optional
+        Label of a run in ``runs`` to the time its stop rule fired (s): a vertical
+        line of the run's colour on every panel and a dot on its state curves.
+    tol : float, optional
+        Settling tolerance (rad and rad/s), drawn as a band around each target.
+    t_break : float, optional
+        Time (s) after which the time axis is compressed (shaded), so a long
+        horizon fits beside a short transient; ``None`` keeps it linear.
 
     Returns
     -------
@@ -71,19 +109,36 @@ def plot_trajectories(
     """
     fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
     state_axes = [axes[0, 0], axes[0, 1], axes[1, 0], axes[1, 1]]
+    t_end = 0.0
+    colour: dict[str, Any] = {}
     for label, run in runs.items():
         if run.states is None or run.torques is None:
             raise ValueError(f"run '{label}' was simulated without keeping its trajectory")
         t = np.arange(run.states.shape[0]) * dt
+        t_end = max(t_end, float(t[-1]))
         for i, ax in enumerate(state_axes):
-            ax.plot(t, np.degrees(run.states[:, i]), label=label)
+            (line,) = ax.plot(t, np.degrees(run.states[:, i]), label=label)
+            colour[label] = line.get_color()
         tt = np.arange(run.torques.shape[0]) * dt
         for j in range(run.torques.shape[1]):
             # Zero-order hold: each torque is applied over [t_k, t_k + dt).
-            axes[2, j].step(tt, run.torques[:, j], where="post", label=label)
+            axes[2, j].step(tt, run.torques[:, j], where="post", label=label, color=colour[label])
+    for label, ts in (settled or {}).items():
+        states = runs[label].states
+        if states is None:  # refused above; this tells the type checker
+            continue
+        k = min(round(ts / dt), states.shape[0] - 1)
+        for ax in axes.flat:
+            ax.axvline(ts, color=colour[label], ls=(0, (1, 2)), lw=1.1)
+        for i, ax in enumerate(state_axes):
+            ax.plot(ts, np.degrees(states[k, i]), "o", ms=4, color=colour[label])
     for i, ax in enumerate(state_axes):
         name, unit = _STATE_LABELS[i]
-        ax.axhline(np.degrees(xstar[i]), color="k", ls="--", lw=0.8, label="target")
+        target = np.degrees(xstar[i])
+        ax.axhline(target, color="k", ls="--", lw=0.8, label="target")
+        if tol is not None:
+            band = np.degrees(tol)
+            ax.axhspan(target - band, target + band, color="k", alpha=0.08, lw=0)
         ax.set_ylabel(f"{name} [{unit}]")
         ax.grid(alpha=0.3)
     for j in range(2):
@@ -100,6 +155,11 @@ def plot_trajectories(
         axes[2, j].set_ylabel(rf"$\tau_{j + 1}$ (applied) [N m]")
         axes[2, j].set_xlabel("time [s]")
         axes[2, j].grid(alpha=0.3)
+    if t_break is not None and t_end > t_break:
+        for ax in axes.flat:
+            _compressed_time_axis(ax, t_break, t_end)
+        for j in range(2):
+            axes[2, j].set_xlabel(f"time [s] (axis compressed after {t_break:g} s, shaded)")
     axes[0, 0].legend(loc="best", fontsize=8)
     if tau_max is not None:
         # The runs are already named in the first legend; here only the limit line.
@@ -455,7 +515,8 @@ def plot_training_history(
         _log_score_axis(ax, np.concatenate([overall, *island_mean, [1.0]]))
         ax.set_ylabel("population\nmean score [-]")
         ax.set_title(
-            "(c) population means (spikes: a restart refills an island with mutants and random trees)",
+            "(c) population means (spikes: a restart refills an island with mutants and "
+            "random trees)",
             fontsize=10,
             loc="left",
         )
@@ -490,14 +551,18 @@ def plot_comparison(
     dt: float,
     path: str | Path,
     tau_max: ArrayLike | None = None,
+    *,
+    full: tuple[RolloutResult, RolloutResult] | None = None,
+    tol: float | None = None,
 ) -> Path:
     """States and torques of GF-LQR against optimal static LQR for one case (SPEC §8).
 
     Parameters
     ----------
     gflqr_run, lqr_run : RolloutResult
-        The two runs of the same case, trajectories kept (the paper's case is
-        start ``(180°, 0°)``, target ``(90°, 45°)``).
+        The two runs of the same case under the stop rule (their ``Ts`` and ``J``
+        label the curves; the paper's case is start ``(180°, 0°)``, target
+        ``(90°, 45°)``).
     xstar : array_like, shape (4,)
         Target state (rad, rad/s).
     dt : float
@@ -506,6 +571,13 @@ def plot_comparison(
         Output image.
     tau_max : array_like, shape (2,), optional
         Torque limits (N m), drawn as dotted lines.
+    full : (RolloutResult, RolloutResult), optional
+        The same two controllers run past their stop to the end of the horizon
+        (trajectories kept). When given, these are drawn, each run's settling time
+        is marked on them, and the time axis is compressed after the transient;
+        otherwise the stop-rule trajectories are drawn (they end at ``Ts``).
+    tol : float, optional
+        Settling tolerance, drawn as a band around the targets.
 
     Returns
     -------
@@ -521,8 +593,23 @@ def plot_comparison(
         f"Start ({start[0]:g}°, {start[1]:g}°) → target ({target[0]:g}°, {target[1]:g}°): "
         "GF-LQR vs optimal static LQR"
     )
-    runs = {_run_label("GF-LQR", gflqr_run): gflqr_run, _run_label("optimal LQR", lqr_run): lqr_run}
-    return plot_trajectories(runs, xs, dt, path, title=title, tau_max=tau_max)
+    labels = (_run_label("GF-LQR", gflqr_run), _run_label("optimal LQR", lqr_run))
+    if full is None:
+        runs = dict(zip(labels, (gflqr_run, lqr_run), strict=True))
+        return plot_trajectories(runs, xs, dt, path, title=title, tau_max=tau_max, tol=tol)
+    runs = dict(zip(labels, full, strict=True))
+    settled = {
+        lab: run.ts for lab, run in zip(labels, (gflqr_run, lqr_run), strict=True) if run.success
+    }
+    # Linear over the transient (twice the later settling time, at least 1 s), then
+    # compressed: the reader sees both the approach and whether the arm stays.
+    t_break = max(1.0, math.ceil(2.0 * max(settled.values(), default=1.0)))
+    title += "\nrun past the stop rule to the end of the horizon; dotted: where each settled"
+    if tol is not None:
+        title += f"; grey band: target ± tol ({tol:g} rad, rad/s)"
+    return plot_trajectories(
+        runs, xs, dt, path, title=title, tau_max=tau_max, settled=settled, tol=tol, t_break=t_break
+    )
 
 
 # ---------------------------------------------------------------------------
@@ -539,6 +626,9 @@ _METRICS = (
     ("var1", r"control variance var($\tau_1$) [N$^2$ m$^2$]", "N² m²"),
     ("var2", r"control variance var($\tau_2$) [N$^2$ m$^2$]", "N² m²"),
 )
+
+#: Histogram axes end at this quantile of the values drawn (the rest is counted).
+CLIP_QUANTILE = 0.995
 
 #: The paper's success rates (SPEC §7), drawn beside ours.
 PAPER_SUCCESS = {"GF-LQR": 1.0, "optimal LQR": 0.898}
@@ -666,7 +756,22 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
                 transform=ax.transAxes,
             )
         else:
-            lo, hi = float(allv.min()), float(allv.max())
+            lo, hi = float(allv.min()), float(np.quantile(allv, CLIP_QUANTILE))
+            # A few runs in a long tail (settling near t_max) would squeeze the bulk into
+            # a few bins: the axis ends at the quantile and the panel says what is cut.
+            cut = int(np.sum(allv > hi))
+            if cut:
+                ax.text(
+                    0.98,
+                    0.55,
+                    f"{cut} of {allv.size} values above\n{hi:.3g} {unit} not drawn\n"
+                    f"(largest {float(allv.max()):.3g} {unit})",
+                    ha="right",
+                    va="center",
+                    transform=ax.transAxes,
+                    fontsize=8,
+                    color="0.3",
+                )
             bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 41)
             for c, (name, v) in zip(colours, data.items(), strict=False):
                 med = float(np.median(v)) if v.size else float("nan")
@@ -685,9 +790,13 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
     ax = flat[len(_METRICS)]
     names = list(rates)
     pct = [100.0 * rates[n] for n in names]
-    bars = ax.bar(names, pct, color=colours[: len(names)], alpha=0.7)
+    # The paper's rate goes in the tick label and as a dashed mark: a text beside the
+    # mark sat on the bar whenever the two rates were close.
+    ticks = [
+        f"{n}\n(paper {100.0 * PAPER_SUCCESS[n]:.1f} %)" if n in PAPER_SUCCESS else n for n in names
+    ]
+    bars = ax.bar(ticks, pct, color=colours[: len(names)], alpha=0.7)
     for b, rate in zip(bars, pct, strict=True):
-        # Inside the bar: above it would collide with the paper's marker at 100 %.
         ax.text(
             b.get_x() + b.get_width() / 2,
             rate / 2,
@@ -698,12 +807,23 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
             fontsize=11,
             fontweight="bold",
         )
+    marked = False
     for b, name in zip(bars, names, strict=True):
         if name in PAPER_SUCCESS:
             y = 100.0 * PAPER_SUCCESS[name]
             x0, w = b.get_x(), b.get_width()
-            ax.hlines(y, x0 + 0.1 * w, x0 + 0.9 * w, colors="k", linestyles="--", lw=1.2)
-            ax.text(x0 + w / 2, y - 2, f"paper {y:.1f} %", ha="center", va="top", fontsize=8)
+            ax.hlines(
+                y,
+                x0 + 0.1 * w,
+                x0 + 0.9 * w,
+                colors="k",
+                linestyles="--",
+                lw=1.2,
+                label=None if marked else "paper's rate",
+            )
+            marked = True
+    if marked:
+        ax.legend(loc="lower right", fontsize=8)
     ax.set_ylim(0, 110)
     ax.set_ylabel("success rate over all runs [%]")
     ax.set_title("settled within $t_{max}$")

@@ -11,9 +11,9 @@ import html
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -96,27 +96,40 @@ def robustness_job(
     return stats
 
 
+class Comparison(NamedTuple):
+    """The paper's single case run by both controllers, under the stop rule and past it."""
+
+    case: Case
+    gflqr: RolloutResult
+    lqr: RolloutResult
+    gflqr_full: RolloutResult
+    lqr_full: RolloutResult
+
+
 def comparison_runs(
     system: System, ctrl: TrainedController, base: Baseline, cases: list[Case]
-) -> tuple[Case, RolloutResult, RolloutResult]:
-    """The paper's single case, (180°, 0°) → (90°, 45°): GF-LQR and its optimal LQR."""
+) -> Comparison:
+    """The paper's single case, (180°, 0°) → (90°, 45°): GF-LQR and its optimal LQR.
+
+    Each controller runs twice: under the stop rule (its ``Ts`` and ``J``) and on to
+    the end of the horizon, so a figure can show whether the arm stays settled. The
+    second run is the same loop with a tolerance no state can meet (negative), so
+    it takes the same steps up to the stop and goes on with the same law.
+    """
     start, target = (np.radians(v) for v in COMPARISON_CASE)
     case = next(c for c in cases if np.allclose(c.start, start) and np.allclose(c.target, target))
     ones = system.dyn.nominal_params
-    g = simulate(
-        gflqr_steps(system, ctrl.shape),
-        case.x0,
-        case.xstar,
-        ctrl.vector,
-        ones,
-        system.cfg.sim,
-        system.tau_max,
-    )
+    sim = system.cfg.sim
+    past_stop = replace(sim, tol=-1.0)
+    g_steps = gflqr_steps(system, ctrl.shape)
+    q_steps = static_q_steps(system)
     q = 10.0 ** base.log10_q[case.index]
-    lq = simulate(
-        static_q_steps(system), case.x0, case.xstar, q, ones, system.cfg.sim, system.tau_max
-    )
-    return case, g, lq
+    runs = [
+        simulate(steps, case.x0, case.xstar, c, ones, s, system.tau_max)
+        for s in (sim, past_stop)
+        for steps, c in ((g_steps, ctrl.vector), (q_steps, q))
+    ]
+    return Comparison(case, runs[0], runs[1], runs[2], runs[3])
 
 
 def figures_job(
@@ -134,9 +147,16 @@ def figures_job(
     made["surfaces"] = plots.plot_surfaces(ctrl.shape, ctrl.params, out_dir / "surfaces.png")
     cases = training_cases(system.cfg.cases)
     base = compute_baseline(system, cases)
-    case, g, lq = comparison_runs(system, ctrl, base, cases)
+    cmp = comparison_runs(system, ctrl, base, cases)
     made["comparison"] = plots.plot_comparison(
-        g, lq, case.xstar, system.cfg.sim.dt, out_dir / "comparison.png", tau_max=system.tau_max
+        cmp.gflqr,
+        cmp.lqr,
+        cmp.case.xstar,
+        system.cfg.sim.dt,
+        out_dir / "comparison.png",
+        tau_max=system.tau_max,
+        full=(cmp.gflqr_full, cmp.lqr_full),
+        tol=system.cfg.sim.tol,
     )
     if run_dir is not None and (run_dir / "history.csv").is_file():
         made["history"] = plots.plot_training_history(
