@@ -159,8 +159,15 @@ def figures_job(
         tol=system.cfg.sim.tol,
     )
     if run_dir is not None and (run_dir / "history.csv").is_file():
+        saved = run_dir / "baseline.json"
+        reference = "the baseline the run trained with"
+        if saved.is_file():
+            theirs = Baseline.from_json(json.loads(saved.read_text()))
+            reference = (
+                f"the run's own baseline.json (mean $J^{{LQR*}}$ = {theirs.cost.mean():.4f})"
+            )
         made["history"] = plots.plot_training_history(
-            run_dir / "history.csv", out_dir / "history.png"
+            run_dir / "history.csv", out_dir / "history.png", reference=reference
         )
     if robustness_dir is not None:
         table = merge_chunks(robustness_dir)

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import csv
 import struct
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -271,3 +273,149 @@ def test_plot_robustness_from_plain_arrays(tmp_path: Path, rng: np.random.Genera
         plots.plot_robustness(
             {"a": {"Ts": np.ones(3)}, "b": {"Ts": np.ones(4)}}, tmp_path / "x.png"
         )
+
+
+# ---------------------------------------------------------------------------
+# What the changed figures draw (the figure is caught before it is closed)
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture
+def caught(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Any]]:
+    """The figures the plot functions save, left open for inspection."""
+    figs: list[Any] = []
+    real = plots._save
+
+    def keep(fig: Any, path: str | Path, dpi: int = 120) -> Path:
+        figs.append(fig)
+        out = Path(path)
+        fig.savefig(out, dpi=40)
+        return out
+
+    monkeypatch.setattr(plots, "_save", keep)
+    yield figs
+    monkeypatch.setattr(plots, "_save", real)
+    for fig in figs:
+        plots.plt.close(fig)
+
+
+def test_history_islands_over_the_best_gap_and_means_apart(
+    tmp_path: Path, caught: list[Any]
+) -> None:
+    cols = _history(generations=200)
+    cols["island2_best"] = cols["best"].copy()  # an island that holds the overall best
+    plots.plot_training_history(cols, tmp_path / "h.png", reference="a test baseline")
+    fig = caught[0]
+    top, gap, means = fig.axes[:3]
+    labels = [line.get_label() for line in top.get_lines()]
+    # The overall best is drawn first, so every island line lies on top of it.
+    assert labels[0].startswith("overall best")
+    assert [lab for lab in labels if lab.startswith("island")] == [
+        f"island {k} best" for k in range(4)
+    ]
+    # The gap panel: island 2 sits at the floor, the others at their true distance.
+    gaps = {line.get_label(): line.get_ydata() for line in gap.get_lines()}
+    np.testing.assert_array_equal(gaps["island 2"], plots.GAP_FLOOR)
+    np.testing.assert_allclose(
+        gaps["island 0"], np.maximum(cols["island0_best"] - cols["best"], plots.GAP_FLOOR)
+    )
+    assert gap.get_yscale() == "log"
+    # Means only in their own panel, as a band over the islands plus the overall mean.
+    assert not any("mean" in lab for lab in labels)
+    assert len(means.collections) == 1
+    lo, hi = means.collections[0].get_paths()[0].get_extents().intervaly
+    island_means = np.vstack([cols[f"island{k}_mean"] for k in range(4)])
+    assert lo == pytest.approx(island_means.min()) and hi == pytest.approx(island_means.max())
+    # The first generations are cut off the best panel, and the title says so.
+    assert top.get_ylim()[1] < cols["island3_best"][0]
+    assert "axis cut" in top.get_title(loc="left")
+    assert "a test baseline" in fig.texts[0].get_text()
+
+
+def test_comparison_draws_the_full_horizon_and_marks_the_stop(
+    tmp_path: Path, rng: np.random.Generator, caught: list[Any]
+) -> None:
+    xstar = np.radians([90.0, 45.0, 0.0, 0.0])
+    g_stop, l_stop = _run(rng, 50), _run(rng, 70)
+    g_full, l_full = _run(rng, 599, Status.TIMEOUT), _run(rng, 599, Status.TIMEOUT)
+    plots.plot_comparison(
+        g_stop, l_stop, xstar, 0.0167, tmp_path / "c.png", full=(g_full, l_full), tol=0.02
+    )
+    ax = caught[0].axes[0]
+    curves = [line for line in ax.get_lines() if len(line.get_xdata()) > 2]
+    assert len(curves) == 2
+    for line in curves:  # the whole horizon, not the stop-rule run
+        assert line.get_xdata()[-1] == pytest.approx(599 * 0.0167)
+    # A vertical line at each settling time, and the labels are the stop-rule runs'.
+    verticals = {
+        round(float(line.get_xdata()[0]), 6)
+        for line in ax.get_lines()
+        if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1]
+    }
+    assert {round(g_stop.ts, 6), round(l_stop.ts, 6)} <= verticals
+    assert curves[0].get_label().startswith(f"GF-LQR: Ts = {g_stop.ts:.3g} s")
+    # Linear up to the break, compressed after: 2 s of transient and 8 s of rest.
+    forward = ax.xaxis.get_transform().transform  # the axis scale's forward map
+    t_break = max(1.0, np.ceil(2.0 * l_stop.ts))
+    assert forward(np.array([0.5]))[0] == pytest.approx(0.5)
+    span_rest = forward(np.array([599 * 0.0167]))[0] - t_break
+    assert span_rest == pytest.approx(0.3 / 0.7 * t_break)
+
+
+def test_comparison_without_full_runs_keeps_the_stop_rule_trajectories(
+    tmp_path: Path, rng: np.random.Generator, caught: list[Any]
+) -> None:
+    xstar = np.radians([90.0, 45.0, 0.0, 0.0])
+    plots.plot_comparison(_run(rng, 50), _run(rng, 70), xstar, 0.0167, tmp_path / "c.png")
+    ax = caught[0].axes[0]
+    ends = sorted(line.get_xdata()[-1] for line in ax.get_lines() if len(line.get_xdata()) > 2)
+    assert ends == pytest.approx([50 * 0.0167, 70 * 0.0167])
+    assert ax.get_xscale() == "linear"
+
+
+def test_robustness_axes_end_at_the_quantile_and_count_the_cut(
+    tmp_path: Path, rng: np.random.Generator, caught: list[Any]
+) -> None:
+    table = _study_table(rng)
+    g_ts = (table["controller"] == 0) & (table["case"] == 0)
+    table["Ts"][np.flatnonzero(g_ts)[:3]] = 9.9  # a long tail of three runs
+    plots.plot_robustness(table, tmp_path / "r.png")
+    ts_ax = caught[0].axes[0]
+    metrics, _rates, _n, _both = plots._robust_groups(table)
+    allv = np.concatenate([m["Ts"] for m in metrics.values()])
+    edge = float(np.quantile(allv, plots.CLIP_QUANTILE))
+    assert ts_ax.get_xlim()[1] < 9.0
+    assert ts_ax.get_xlim()[1] == pytest.approx(edge, rel=0.06)  # matplotlib's margin
+    notes = [t.get_text() for t in ts_ax.texts]
+    cut = int(np.sum(allv > edge))
+    assert any(n.startswith(f"{cut} of {allv.size} values above") for n in notes)
+    # The paper's rates: in the tick labels, never as text on the bars.
+    bar_ax = caught[0].axes[5]
+    ticks = [t.get_text() for t in bar_ax.get_xticklabels()]
+    assert ticks == ["GF-LQR\n(paper 100.0 %)", "optimal LQR\n(paper 89.8 %)"]
+    assert not any("paper" in t.get_text() for t in bar_ax.texts)
+
+
+def test_comparison_runs_go_on_past_the_stop_with_the_same_steps() -> None:
+    from gflqr_cas.baseline import compute_baseline
+    from gflqr_cas.scenarios import training_cases
+    from gflqr_cas.workflows import comparison_runs, controller_and_system
+
+    root = Path(__file__).resolve().parents[1]
+    ctrl, system = controller_and_system(root / "models" / "gflqr_planar2dof.json")
+    cases = training_cases(system.cfg.cases)
+    cmp = comparison_runs(system, ctrl, compute_baseline(system, cases), cases)
+    sim = system.cfg.sim
+    assert np.degrees(cmp.case.start).tolist() == [180.0, 0.0]
+    assert np.degrees(cmp.case.target).round(9).tolist() == [90.0, 45.0]
+    for stop, full in ((cmp.gflqr, cmp.gflqr_full), (cmp.lqr, cmp.lqr_full)):
+        assert stop.success and stop.steps < sim.max_steps
+        assert stop.states is not None and full.states is not None
+        assert full.torques is not None and stop.torques is not None
+        # Past the stop: the whole horizon, and bit for bit the same run up to the stop.
+        assert full.steps == sim.max_steps
+        np.testing.assert_array_equal(full.states[: stop.steps + 1], stop.states)
+        np.testing.assert_array_equal(full.torques[: stop.steps], stop.torques)
+        # The stop rule fired where the error first met the tolerance.
+        err = np.max(np.abs(full.states - cmp.case.xstar), axis=1)
+        assert int(np.argmax(err <= sim.tol)) == stop.steps
