@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, replace
@@ -113,14 +114,15 @@ def comparison_runs(
 
     Each controller runs twice: under the stop rule (its ``Ts`` and ``J``) and on to
     the end of the horizon, so a figure can show whether the arm stays settled. The
-    second run is the same loop with a tolerance no state can meet (negative), so
-    it takes the same steps up to the stop and goes on with the same law.
+    second run is the same loop with a band no sampled error reaches (the smallest
+    positive float, so the settings stay valid), so it takes the same steps up to the
+    stop and goes on with the same law to the end of the horizon.
     """
     start, target = (np.radians(v) for v in COMPARISON_CASE)
     case = next(c for c in cases if np.allclose(c.start, start) and np.allclose(c.target, target))
     ones = system.dyn.nominal_params
     sim = system.cfg.sim
-    past_stop = replace(sim, tol=-1.0)
+    past_stop = replace(sim, tol=math.ulp(0.0))
     g_steps = gflqr_steps(system, ctrl.shape)
     q_steps = static_q_steps(system)
     q = 10.0 ** base.log10_q[case.index]
