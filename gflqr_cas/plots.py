@@ -555,7 +555,7 @@ def plot_comparison(
     full: tuple[RolloutResult, RolloutResult] | None = None,
     tol: float | None = None,
 ) -> Path:
-    """States and torques of GF-LQR against optimal static LQR for one case (SPEC §8).
+    """States and torques of GF-LQR vs optimal static LQR, one case (docs/conventions.md §8).
 
     Parameters
     ----------
@@ -735,9 +735,10 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
 
     Notes
     -----
-    Only runs every controller finishes are histogrammed (SPEC §7), on bins shared
-    by the controllers; the legend gives each one's median, and a last panel the
-    success rates over all runs.
+    Only runs every controller finishes are histogrammed (docs/conventions.md §7),
+    on bins shared by the controllers; the legend gives each one's median, and a
+    last panel the success rates over all runs beside the paper's. Each axis ends at
+    the :data:`CLIP_QUANTILE` quantile of its values; the panel counts what is cut.
     """
     metrics, rates, n_paired, n_both = _robust_groups(table)
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
