@@ -765,7 +765,8 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
                 ax.text(
                     0.98,
                     0.55,
-                    f"{cut} of {allv.size} values above\n{hi:.3g} {unit} not drawn\n"
+                    f"{cut} of {allv.size} values (both controllers)\n"
+                    f"above {hi:.3g} {unit} not drawn\n"
                     f"(largest {float(allv.max()):.3g} {unit})",
                     ha="right",
                     va="center",

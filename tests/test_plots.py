@@ -388,7 +388,8 @@ def test_robustness_axes_end_at_the_quantile_and_count_the_cut(
     assert ts_ax.get_xlim()[1] == pytest.approx(edge, rel=0.06)  # matplotlib's margin
     notes = [t.get_text() for t in ts_ax.texts]
     cut = int(np.sum(allv > edge))
-    assert any(n.startswith(f"{cut} of {allv.size} values above") for n in notes)
+    head = f"{cut} of {allv.size} values (both controllers)\nabove"
+    assert any(n.startswith(head) for n in notes)
     # The paper's rates: in the tick labels, never as text on the bars.
     bar_ax = caught[0].axes[5]
     ticks = [t.get_text() for t in bar_ax.get_xticklabels()]
