@@ -40,6 +40,32 @@ _STATE_LABELS = (
 )
 
 
+def _compressed_time_axis(ax: Any, t_break: float, t_end: float, share: float = 0.3) -> None:
+    """Linear time up to ``t_break``, then compressed so ``[t_break, t_end]`` takes ``share``.
+
+    The transient stays legible while the whole horizon is drawn; the compressed part
+    is shaded and has its own ticks, so no time is misread.
+    """
+    c = share / (1.0 - share) * t_break / max(t_end - t_break, 1e-12)
+
+    def forward(t: Any) -> Any:
+        t = np.asarray(t, dtype=np.float64)
+        return np.where(t <= t_break, t, t_break + (t - t_break) * c)
+
+    def inverse(u: Any) -> Any:
+        u = np.asarray(u, dtype=np.float64)
+        return np.where(u <= t_break, u, t_break + (u - t_break) / c)
+
+    ax.set_xscale("function", functions=(forward, inverse))
+    ax.set_xlim(0.0, t_end)
+    step = 0.25 if t_break <= 2.0 else 0.5
+    left = np.arange(0.0, t_break - 1e-9, step)
+    right = np.arange(t_break + 2.0, t_end + 1e-9, 2.0)
+    ax.set_xticks(np.concatenate([left, [t_break], right]))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    ax.axvspan(t_break, t_end, color="0.93", zorder=0, lw=0)
+
+
 def plot_trajectories(
     runs: Mapping[str, RolloutResult],
     xstar: np.ndarray,
@@ -47,6 +73,10 @@ def plot_trajectories(
     path: str | Path,
     title: str = "",
     tau_max: ArrayLike | None = None,
+    *,
+    settled: Mapping[str, float] | None = None,
+    tol: float | None = None,
+    t_break: float | None = None,
 ) -> Path:
     """States and applied torques of one or more runs of the same case, one figure.
 
@@ -64,6 +94,14 @@ def plot_trajectories(
         Figure title.
     tau_max : array_like, shape (2,), optional
         Torque limits (N m), drawn as dotted lines on the torque axes.
+    settled : mapping of str to float, optional
+        Label of a run in ``runs`` to the time its stop rule fired (s): a vertical
+        line of the run's colour on every panel and a dot on its state curves.
+    tol : float, optional
+        Settling tolerance (rad and rad/s), drawn as a band around each target.
+    t_break : float, optional
+        Time (s) after which the time axis is compressed (shaded), so a long
+        horizon fits beside a short transient; ``None`` keeps it linear.
 
     Returns
     -------
@@ -72,19 +110,36 @@ def plot_trajectories(
     """
     fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
     state_axes = [axes[0, 0], axes[0, 1], axes[1, 0], axes[1, 1]]
+    t_end = 0.0
+    colour: dict[str, Any] = {}
     for label, run in runs.items():
         if run.states is None or run.torques is None:
             raise ValueError(f"run '{label}' was simulated without keeping its trajectory")
         t = np.arange(run.states.shape[0]) * dt
+        t_end = max(t_end, float(t[-1]))
         for i, ax in enumerate(state_axes):
-            ax.plot(t, np.degrees(run.states[:, i]), label=label)
+            (line,) = ax.plot(t, np.degrees(run.states[:, i]), label=label)
+            colour[label] = line.get_color()
         tt = np.arange(run.torques.shape[0]) * dt
         for j in range(run.torques.shape[1]):
             # Zero-order hold: each torque is applied over [t_k, t_k + dt).
-            axes[2, j].step(tt, run.torques[:, j], where="post", label=label)
+            axes[2, j].step(tt, run.torques[:, j], where="post", label=label, color=colour[label])
+    for label, ts in (settled or {}).items():
+        states = runs[label].states
+        if states is None:  # refused above; this tells the type checker
+            continue
+        k = min(round(ts / dt), states.shape[0] - 1)
+        for ax in axes.flat:
+            ax.axvline(ts, color=colour[label], ls=(0, (1, 2)), lw=1.1)
+        for i, ax in enumerate(state_axes):
+            ax.plot(ts, np.degrees(states[k, i]), "o", ms=4, color=colour[label])
     for i, ax in enumerate(state_axes):
         name, unit = _STATE_LABELS[i]
-        ax.axhline(np.degrees(xstar[i]), color="k", ls="--", lw=0.8, label="target")
+        target = np.degrees(xstar[i])
+        ax.axhline(target, color="k", ls="--", lw=0.8, label="target")
+        if tol is not None:
+            band = np.degrees(tol)
+            ax.axhspan(target - band, target + band, color="k", alpha=0.08, lw=0)
         ax.set_ylabel(f"{name} [{unit}]")
         ax.grid(alpha=0.3)
     for j in range(2):
@@ -101,6 +156,11 @@ def plot_trajectories(
         axes[2, j].set_ylabel(rf"$\tau_{j + 1}$ (applied) [N m]")
         axes[2, j].set_xlabel("time [s]")
         axes[2, j].grid(alpha=0.3)
+    if t_break is not None and t_end > t_break:
+        for ax in axes.flat:
+            _compressed_time_axis(ax, t_break, t_end)
+        for j in range(2):
+            axes[2, j].set_xlabel(f"time [s] (axis compressed after {t_break:g} s, shaded)")
     axes[0, 0].legend(loc="best", fontsize=8)
     if tau_max is not None:
         # The runs are already named in the first legend; here only the limit line.
@@ -302,10 +362,33 @@ def _read_history(source: str | Path | Mapping[str, ArrayLike]) -> dict[str, Flo
         raise ValueError(f"training history '{p}' has a non-numeric value: {exc}") from exc
 
 
+def _log_score_axis(ax: Any, values: FloatArray) -> None:
+    """Log y axis with plain-number ticks when ``values`` span more than a decade."""
+    vals = values[np.isfinite(values) & (values > 0)]
+    if vals.size == 0 or vals.max() / vals.min() <= 10.0:
+        return
+    ax.set_yscale("log")
+    # Plain numbers on 1-2-5 ticks ("10^0" alone does not let one read 0.85); over
+    # two decades or less, finer ones, so the region near 0.8-1 is labelled too.
+    decades = math.log10(float(vals.max()) / float(vals.min()))
+    subs = (1.0, 2.0, 5.0) if decades > 2.0 else (1.0, 1.5, 2.0, 3.0, 5.0, 8.0)
+    ax.yaxis.set_major_locator(LogLocator(base=10.0, subs=subs))
+    ax.yaxis.set_minor_locator(LogLocator(base=10.0, subs=tuple(float(k) for k in range(1, 10))))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+#: Floor of the island-to-overall gap panel: a gap below it is drawn at it (log axis).
+GAP_FLOOR = 1e-6
+
+
 def plot_training_history(
-    history: str | Path | Mapping[str, ArrayLike], path: str | Path, title: str = ""
+    history: str | Path | Mapping[str, ArrayLike],
+    path: str | Path,
+    title: str = "",
+    reference: str = "the baseline the run trained with",
 ) -> Path:
-    """Score per generation: best and mean of each island and the overall best.
+    """Score per generation: the best scores, how far each island is behind, the means.
 
     Parameters
     ----------
@@ -318,6 +401,9 @@ def plot_training_history(
         Output image.
     title : str
         Figure title (default: a description of the score).
+    reference : str
+        The baseline ``J_LQR*`` the scores are ratios to, in words (the run's own
+        ``baseline.json``: a history is always scored against it).
 
     Returns
     -------
@@ -326,9 +412,15 @@ def plot_training_history(
 
     Notes
     -----
-    The score is the mean over cases of ``J / J_LQR*`` (SPEC §2): 1 is optimal
-    static LQR, the paper reaches 0.815. The y axis is logarithmic when the scores
-    span more than a decade (early generations of random trees score far above 1).
+    The score is the mean over cases of ``J / J_LQR*`` (docs/conventions.md §2): 1
+    is optimal static LQR, the paper reaches 0.815. Three panels share the
+    generation axis: (a) the overall best and each island's best, the islands drawn
+    over the overall best; (b) each island's best minus the overall best (log axis,
+    gaps below :data:`GAP_FLOOR` drawn at it), which separates lines that (a) cannot,
+    since migration keeps the islands within 1e-4 of each other; (c) the population
+    means, spiky because a stagnant island's restart refills it with mutated copies
+    of its best and random chromosomes: the band spans the islands' means, the line
+    is the mean over all.
     """
     h = _read_history(history)
     if "best" not in h:
@@ -336,51 +428,94 @@ def plot_training_history(
     best = h["best"]
     gen = h.get("generation", np.arange(best.size, dtype=np.float64))
     islands = sorted({int(m.group(1)) for k in h if (m := _ISLAND_COL.match(k)) is not None})
-    fig, ax = plt.subplots(figsize=(9, 5.2))
+    island_best = {k: h[f"island{k}_best"] for k in islands if f"island{k}_best" in h}
+    island_mean = [h[f"island{k}_mean"] for k in islands if f"island{k}_mean" in h]
+    has_mean = bool(island_mean) or "mean" in h
+    n_panels = 1 + bool(island_best) + has_mean
+    ratios = [3.0, 1.4, 1.6][:n_panels]
+    fig, axes = plt.subplots(
+        n_panels,
+        1,
+        figsize=(9, 3.0 + 2.1 * n_panels),
+        sharex=True,
+        squeeze=False,
+        gridspec_kw={"height_ratios": ratios},
+    )
+    panels = list(axes[:, 0])
     colours = plt.get_cmap("tab10")
-    finite: list[FloatArray] = [best]
-    for k in islands:
-        c = colours(k % 10)
-        if f"island{k}_best" in h:
-            ax.plot(gen, h[f"island{k}_best"], color=c, lw=1.0, label=f"island {k}: best")
-            finite.append(h[f"island{k}_best"])
-        if f"island{k}_mean" in h:
-            ax.plot(
-                gen,
-                h[f"island{k}_mean"],
-                color=c,
-                lw=0.8,
-                ls="--",
-                alpha=0.7,
-                label=f"island {k}: mean",
-            )
-            finite.append(h[f"island{k}_mean"])
-    if not islands and "mean" in h:
-        ax.plot(gen, h["mean"], color="tab:blue", lw=0.8, ls="--", label="population mean")
-        finite.append(h["mean"])
-    ax.plot(gen, best, color="k", lw=2.2, label=f"overall best (last {best[-1]:.4g})")
+    styles = ("-", "--", "-.", ":")
+
+    ax = panels[0]
+    # The overall best underneath, wide and light, so the islands stay visible on it.
+    ax.plot(gen, best, color="0.6", lw=5.0, alpha=0.6, label=f"overall best (last {best[-1]:.4g})")
+    for k, v in island_best.items():
+        ax.plot(gen, v, color=colours(k % 10), lw=1.1, ls=styles[k % 4], label=f"island {k} best")
     ax.axhline(1.0, color="tab:red", lw=1.2, ls="-.", label="optimal static LQR (1.0)")
     ax.axhline(
         PAPER_SCORE, color="tab:green", lw=1.2, ls=":", label=f"paper GF-LQR ({PAPER_SCORE})"
     )
-    vals = np.concatenate([v[np.isfinite(v) & (v > 0)] for v in finite] + [np.array([PAPER_SCORE])])
-    if vals.max() / vals.min() > 10.0:
+    shown = np.concatenate([best, *island_best.values(), [PAPER_SCORE]])
+    shown = shown[np.isfinite(shown)]
+    # The first generations' bests are far above the rest: cut the axis just above
+    # the overall best after 1 % of the run, so the approach to 1 and below is legible.
+    top = 1.03 * max(1.05, float(best[min(best.size - 1, max(1, best.size // 100))]))
+    part_a = "(a) best chromosome: overall and per island"
+    if shown.max() > top:
+        lo = min(float(shown.min()), PAPER_SCORE)
+        ax.set_ylim(lo - 0.03 * (top - lo), top)
+        part_a += f" (axis cut at {top:.3g}: the first generations' bests reach {shown.max():.3g})"
+    ax.set_ylabel(r"best score $\overline{J/J^{LQR*}}$ [-]")
+    ax.set_title(part_a, fontsize=10, loc="left")
+    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    row = 1
+    if island_best:
+        ax = panels[row]
+        row += 1
+        for k, v in island_best.items():
+            gap = np.maximum(v - best, GAP_FLOOR)
+            ax.plot(gen, gap, color=colours(k % 10), lw=1.0, ls=styles[k % 4], label=f"island {k}")
         ax.set_yscale("log")
-        # Plain numbers on 1-2-5 ticks ("10^0" alone does not let one read 0.85); over
-        # two decades or less, finer ones, so the region near 0.8-1 is labelled too.
-        decades = math.log10(float(vals.max()) / float(vals.min()))
-        subs = (1.0, 2.0, 5.0) if decades > 2.0 else (1.0, 1.5, 2.0, 3.0, 5.0, 8.0)
-        ax.yaxis.set_major_locator(LogLocator(base=10.0, subs=subs))
-        ax.yaxis.set_minor_locator(
-            LogLocator(base=10.0, subs=tuple(float(k) for k in range(1, 10)))
+        ax.set_ylabel("island best −\noverall best [-]")
+        ax.set_title(
+            f"(b) how far each island's best is behind (gaps below {GAP_FLOOR:g} drawn at it)",
+            fontsize=10,
+            loc="left",
         )
-        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
-        ax.yaxis.set_minor_formatter(NullFormatter())
-    ax.set_xlabel("generation")
-    ax.set_ylabel(r"score: mean over cases of $J / J^{LQR*}$ [-]")
-    ax.set_title(title or "GF-LQR training history (lower is better; < 1 beats optimal LQR)")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(loc="upper right", fontsize=8, ncol=2 if len(islands) > 2 else 1)
+        ax.legend(loc="upper right", fontsize=8, ncol=len(island_best))
+    if has_mean:
+        ax = panels[row]
+        if island_mean:
+            stack = np.vstack(island_mean)
+            ax.fill_between(
+                gen,
+                stack.min(axis=0),
+                stack.max(axis=0),
+                color="tab:blue",
+                alpha=0.25,
+                lw=0,
+                label="range of the island means",
+            )
+        overall = h["mean"] if "mean" in h else np.mean(np.vstack(island_mean), axis=0)
+        ax.plot(gen, overall, color="tab:blue", lw=0.7, label="mean over all chromosomes")
+        ax.axhline(1.0, color="tab:red", lw=1.0, ls="-.")
+        _log_score_axis(ax, np.concatenate([overall, *island_mean, [1.0]]))
+        ax.set_ylabel("population\nmean score [-]")
+        ax.set_title(
+            "(c) population means (spikes: a restart refills an island with mutants and "
+            "random trees)",
+            fontsize=10,
+            loc="left",
+        )
+        ax.legend(loc="upper right", fontsize=8, ncol=2)
+    for ax in panels:
+        ax.grid(alpha=0.3, which="both")
+    panels[-1].set_xlabel("generation")
+    fig.suptitle(
+        title
+        or "GF-LQR training history: score = mean over cases of $J / J^{LQR*}$ "
+        f"(lower is better; < 1 beats optimal LQR)\n$J^{{LQR*}}$: {reference}",
+        fontsize=11,
+    )
     fig.tight_layout()
     return _save(fig, path)
 
@@ -402,14 +537,18 @@ def plot_comparison(
     dt: float,
     path: str | Path,
     tau_max: ArrayLike | None = None,
+    *,
+    full: tuple[RolloutResult, RolloutResult] | None = None,
+    tol: float | None = None,
 ) -> Path:
-    """States and torques of GF-LQR against optimal static LQR for one case (SPEC §8).
+    """States and torques of GF-LQR vs optimal static LQR, one case (docs/conventions.md §8).
 
     Parameters
     ----------
     gflqr_run, lqr_run : RolloutResult
-        The two runs of the same case, trajectories kept (the paper's case is
-        start ``(180°, 0°)``, target ``(90°, 45°)``).
+        The two runs of the same case under the stop rule (their ``Ts`` and ``J``
+        label the curves; the paper's case is start ``(180°, 0°)``, target
+        ``(90°, 45°)``).
     xstar : array_like, shape (4,)
         Target state (rad, rad/s).
     dt : float
@@ -418,6 +557,13 @@ def plot_comparison(
         Output image.
     tau_max : array_like, shape (2,), optional
         Torque limits (N m), drawn as dotted lines.
+    full : (RolloutResult, RolloutResult), optional
+        The same two controllers run past their stop to the end of the horizon
+        (trajectories kept). When given, these are drawn, each run's settling time
+        is marked on them, and the time axis is compressed after the transient;
+        otherwise the stop-rule trajectories are drawn (they end at ``Ts``).
+    tol : float, optional
+        Settling tolerance, drawn as a band around the targets.
 
     Returns
     -------
@@ -433,8 +579,23 @@ def plot_comparison(
         f"Start ({start[0]:g}°, {start[1]:g}°) → target ({target[0]:g}°, {target[1]:g}°): "
         "GF-LQR vs optimal static LQR"
     )
-    runs = {_run_label("GF-LQR", gflqr_run): gflqr_run, _run_label("optimal LQR", lqr_run): lqr_run}
-    return plot_trajectories(runs, xs, dt, path, title=title, tau_max=tau_max)
+    labels = (_run_label("GF-LQR", gflqr_run), _run_label("optimal LQR", lqr_run))
+    if full is None:
+        runs = dict(zip(labels, (gflqr_run, lqr_run), strict=True))
+        return plot_trajectories(runs, xs, dt, path, title=title, tau_max=tau_max, tol=tol)
+    runs = dict(zip(labels, full, strict=True))
+    settled = {
+        lab: run.ts for lab, run in zip(labels, (gflqr_run, lqr_run), strict=True) if run.success
+    }
+    # Linear over the transient (twice the later settling time, at least 1 s), then
+    # compressed: the reader sees both the approach and whether the arm stays.
+    t_break = max(1.0, math.ceil(2.0 * max(settled.values(), default=1.0)))
+    title += "\nrun past the stop rule to the end of the horizon; dotted: where each settled"
+    if tol is not None:
+        title += f"; grey band: target ± tol ({tol:g} rad, rad/s)"
+    return plot_trajectories(
+        runs, xs, dt, path, title=title, tau_max=tau_max, settled=settled, tol=tol, t_break=t_break
+    )
 
 
 # ---------------------------------------------------------------------------
@@ -451,6 +612,9 @@ _METRICS = (
     ("var1", r"control variance var($\tau_1$) [N$^2$ m$^2$]", "N² m²"),
     ("var2", r"control variance var($\tau_2$) [N$^2$ m$^2$]", "N² m²"),
 )
+
+#: Histogram axes end at this quantile of the values drawn (the rest is counted).
+CLIP_QUANTILE = 0.995
 
 #: The paper's success rates (:data:`gflqr_cas.paper.PAPER_SUCCESS`) under the names drawn.
 _PAPER_SUCCESS_DRAWN = {"GF-LQR": PAPER_SUCCESS["gflqr"], "optimal LQR": PAPER_SUCCESS["lqr"]}
@@ -557,9 +721,10 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
 
     Notes
     -----
-    Only runs every controller finishes are histogrammed (SPEC §7), on bins shared
-    by the controllers; the legend gives each one's median, and a last panel the
-    success rates over all runs.
+    Only runs every controller finishes are histogrammed (docs/conventions.md §7),
+    on bins shared by the controllers; the legend gives each one's median, and a
+    last panel the success rates over all runs beside the paper's. Each axis ends at
+    the :data:`CLIP_QUANTILE` quantile of its values; the panel counts what is cut.
     """
     metrics, rates, n_paired, n_both = _robust_groups(table)
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
@@ -578,7 +743,23 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
                 transform=ax.transAxes,
             )
         else:
-            lo, hi = float(allv.min()), float(allv.max())
+            lo, hi = float(allv.min()), float(np.quantile(allv, CLIP_QUANTILE))
+            # A few runs in a long tail (settling near t_max) would squeeze the bulk into
+            # a few bins: the axis ends at the quantile and the panel says what is cut.
+            cut = int(np.sum(allv > hi))
+            if cut:
+                ax.text(
+                    0.98,
+                    0.55,
+                    f"{cut} of {allv.size} values (both controllers)\n"
+                    f"above {hi:.3g} {unit} not drawn\n"
+                    f"(largest {float(allv.max()):.3g} {unit})",
+                    ha="right",
+                    va="center",
+                    transform=ax.transAxes,
+                    fontsize=8,
+                    color="0.3",
+                )
             bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 41)
             for c, (name, v) in zip(colours, data.items(), strict=False):
                 med = float(np.median(v)) if v.size else float("nan")
@@ -597,9 +778,14 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
     ax = flat[len(_METRICS)]
     names = list(rates)
     pct = [100.0 * rates[n] for n in names]
-    bars = ax.bar(names, pct, color=colours[: len(names)], alpha=0.7)
+    # The paper's rate goes in the tick label and as a dashed mark: a text beside the
+    # mark sat on the bar whenever the two rates were close.
+    ticks = [
+        f"{n}\n(paper {100.0 * _PAPER_SUCCESS_DRAWN[n]:.1f} %)" if n in _PAPER_SUCCESS_DRAWN else n
+        for n in names
+    ]
+    bars = ax.bar(ticks, pct, color=colours[: len(names)], alpha=0.7)
     for b, rate in zip(bars, pct, strict=True):
-        # Inside the bar: above it would collide with the paper's marker at 100 %.
         ax.text(
             b.get_x() + b.get_width() / 2,
             rate / 2,
@@ -610,12 +796,23 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
             fontsize=11,
             fontweight="bold",
         )
+    marked = False
     for b, name in zip(bars, names, strict=True):
         if name in _PAPER_SUCCESS_DRAWN:
             y = 100.0 * _PAPER_SUCCESS_DRAWN[name]
             x0, w = b.get_x(), b.get_width()
-            ax.hlines(y, x0 + 0.1 * w, x0 + 0.9 * w, colors="k", linestyles="--", lw=1.2)
-            ax.text(x0 + w / 2, y - 2, f"paper {y:.1f} %", ha="center", va="top", fontsize=8)
+            ax.hlines(
+                y,
+                x0 + 0.1 * w,
+                x0 + 0.9 * w,
+                colors="k",
+                linestyles="--",
+                lw=1.2,
+                label=None if marked else "paper's rate",
+            )
+            marked = True
+    if marked:
+        ax.legend(loc="lower right", fontsize=8)
     ax.set_ylim(0, 110)
     ax.set_ylabel("success rate over all runs [%]")
     ax.set_title("settled within $t_{max}$")

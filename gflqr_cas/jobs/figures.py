@@ -6,9 +6,11 @@ what a missing ``--run`` or ``--robustness`` costs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import json
+import math
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -33,28 +35,42 @@ class FiguresResult:
     skipped: dict[str, str] = field(default_factory=dict)
 
 
-def comparison_runs(system: Any, ctrl: Any, base: Any, cases: list[Any]) -> tuple[Any, Any, Any]:
-    """The paper's single case, (180°, 0°) → (90°, 45°): GF-LQR and its optimal LQR."""
+class Comparison(NamedTuple):
+    """The paper's single case run by both controllers, under the stop rule and past it."""
+
+    case: Any
+    gflqr: Any
+    lqr: Any
+    gflqr_full: Any
+    lqr_full: Any
+
+
+def comparison_runs(system: Any, ctrl: Any, base: Any, cases: list[Any]) -> Comparison:
+    """The paper's single case, (180°, 0°) → (90°, 45°): GF-LQR and its optimal LQR.
+
+    Each controller runs twice: under the stop rule (its ``Ts`` and ``J``) and on to
+    the end of the horizon, so a figure can show whether the arm stays settled. The
+    second run is the same loop with a band no sampled error reaches (the smallest
+    positive float, so the settings stay valid), so it takes the same steps up to the
+    stop and goes on with the same law to the end of the horizon.
+    """
     from ..controller import gflqr_steps, static_q_steps
     from ..rollout import simulate
 
     start, target = (np.radians(v) for v in COMPARISON_CASE)
     case = next(c for c in cases if np.allclose(c.start, start) and np.allclose(c.target, target))
     ones = system.dyn.nominal_params
-    g = simulate(
-        gflqr_steps(system, ctrl.shape),
-        case.x0,
-        case.xstar,
-        ctrl.vector,
-        ones,
-        system.cfg.sim,
-        system.tau_max,
-    )
+    sim = system.cfg.sim
+    past_stop = replace(sim, tol=math.ulp(0.0))
+    g_steps = gflqr_steps(system, ctrl.shape)
+    q_steps = static_q_steps(system)
     q = 10.0 ** base.log10_q[case.index]
-    lq = simulate(
-        static_q_steps(system), case.x0, case.xstar, q, ones, system.cfg.sim, system.tau_max
-    )
-    return case, g, lq
+    runs = [
+        simulate(steps, case.x0, case.xstar, c, ones, s, system.tau_max)
+        for s in (sim, past_stop)
+        for steps, c in ((g_steps, ctrl.vector), (q_steps, q))
+    ]
+    return Comparison(case, runs[0], runs[1], runs[2], runs[3])
 
 
 def history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
@@ -68,6 +84,20 @@ def history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
             return candidate
     found = sorted(run_dir.glob("*_history.csv"))
     return found[0] if len(found) == 1 else None
+
+
+def _history_reference(run: Path) -> str:
+    """What a run's history scores are measured against, for the figure's title."""
+    from ..baseline import Baseline
+
+    saved = run / "baseline.json"
+    if not saved.is_file():
+        return "the baseline the run trained with"
+    try:
+        theirs = Baseline.from_json(json.loads(saved.read_text(encoding="utf-8")))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ArtifactError(f"'{saved}' is not a readable baseline: {exc}") from exc
+    return f"the run's own baseline.json (mean $J^{{LQR*}}$ = {theirs.cost.mean():.4f})"
 
 
 def check_study_dir(path: str | Path, option: str = "--robustness") -> Path:
@@ -109,13 +139,22 @@ def figures(
     )
     cases = training_cases(system.cfg.cases)
     base = base if base is not None else compute_baseline(system, cases)
-    case, g, lq = comparison_runs(system, ctrl, base, cases)
+    cmp = comparison_runs(system, ctrl, base, cases)
     result.made["comparison"] = plots.plot_comparison(
-        g, lq, case.xstar, system.cfg.sim.dt, out / FIGURES["comparison"], tau_max=system.tau_max
+        cmp.gflqr,
+        cmp.lqr,
+        cmp.case.xstar,
+        system.cfg.sim.dt,
+        out / FIGURES["comparison"],
+        tau_max=system.tau_max,
+        full=(cmp.gflqr_full, cmp.lqr_full),
+        tol=system.cfg.sim.tol,
     )
     history = history_file(run, controller_path) if run is not None else None
-    if history is not None:
-        result.made["history"] = plots.plot_training_history(history, out / FIGURES["history"])
+    if history is not None and run is not None:
+        result.made["history"] = plots.plot_training_history(
+            history, out / FIGURES["history"], reference=_history_reference(run)
+        )
     elif run is None:
         result.skipped["history"] = "no --run RUN_DIR given (a training run's history.csv)"
     else:
