@@ -36,18 +36,41 @@ class PlantConfig:
     saturate: bool = True
 
 
+#: How a run may be judged settled (docs/conventions.md §2 and §9).
+SETTLING_RULES = ("first", "hold")
+
+
 @dataclass(frozen=True)
 class SimConfig:
-    """Closed-loop simulation (SPEC §2): RK4 step, horizon, settling tolerance."""
+    """Closed-loop simulation (docs/conventions.md §2, §9).
+
+    ``dt``, ``t_max`` and ``tol`` are the paper's RK4 step, horizon and settling band.
+    The deployment settings default to the paper: ``delay_steps`` samples of
+    computation delay between a measurement and the torque it yields (over the first
+    ``delay_steps`` intervals ``initial_torque`` is applied, empty = zero);
+    ``settling`` ``"first"`` stops at the first sample inside the band, ``"hold"``
+    also needs the next ``ceil(hold_time / dt)`` samples inside it.
+    """
 
     dt: float = 0.0167
     t_max: float = 10.0
     tol: float = 0.02
+    delay_steps: int = 0
+    settling: str = "first"
+    hold_time: float = 2.0
+    initial_torque: tuple[float, ...] = ()
 
     @property
     def max_steps(self) -> int:
         """Steps needed to cover ``t_max`` (599 for the defaults)."""
         return math.ceil(self.t_max / self.dt - 1e-9)
+
+    @property
+    def hold_steps(self) -> int:
+        """Samples after the entry that must stay in the band: 0 under ``"first"``."""
+        if self.settling == "first":
+            return 0
+        return math.ceil(self.hold_time / self.dt - 1e-9)
 
 
 @dataclass(frozen=True)
@@ -101,8 +124,19 @@ class Config:
         return dataclasses.asdict(self)
 
     def digest(self, *parts: str) -> str:
-        """A stable hash of this config (and extra strings), for cache keys."""
-        blob = json.dumps(self.to_dict(), sort_keys=True) + "|".join(parts)
+        """A stable hash of this config (and extra strings), for cache keys.
+
+        Settings added after the first release (:data:`_ADDED_LATER`) enter the hash
+        only when they differ from their defaults, so every key computed before they
+        existed (the shipped baseline's, users' caches) still names the same result.
+        """
+        data = self.to_dict()
+        for section, names in _ADDED_LATER.items():
+            default = _SECTIONS[section]()
+            for name in names:
+                if getattr(getattr(self, section), name) == getattr(default, name):
+                    del data[section][name]
+        blob = json.dumps(data, sort_keys=True) + "|".join(parts)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -111,6 +145,11 @@ _SECTIONS: dict[str, type] = {
     "sim": SimConfig,
     "lqr": LqrConfig,
     "cases": CasesConfig,
+}
+
+#: Settings that :meth:`Config.digest` hashes only when not at their defaults.
+_ADDED_LATER: dict[str, tuple[str, ...]] = {
+    "sim": ("delay_steps", "settling", "hold_time", "initial_torque"),
 }
 
 
@@ -172,9 +211,7 @@ def load_config(path: str | Path | None) -> Config:
 
 def validate(cfg: Config) -> None:
     """Check ranges that would otherwise fail deep inside the numerics."""
-    s = cfg.sim
-    if not (s.dt > 0 and s.t_max > 0 and s.tol > 0):
-        raise ConfigError(f"[sim] dt, t_max and tol must be positive, got {s}")
+    validate_sim(cfg.sim)
     if cfg.lqr.r <= 0:
         raise ConfigError(f"[lqr] r must be positive, got {cfg.lqr.r}")
     if cfg.lqr.linearize not in ("target", "state"):
@@ -185,3 +222,32 @@ def validate(cfg: Config) -> None:
         raise ConfigError("[lqr] q_log10_min must be below q_log10_max")
     if len(cfg.plant.gravity) != 3:
         raise ConfigError(f"[plant] gravity must have 3 components, got {cfg.plant.gravity}")
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def validate_sim(s: SimConfig) -> None:
+    """Check the ``[sim]`` settings (also run by :class:`gflqr_cas.loop.ClosedLoop`).
+
+    Raises
+    ------
+    ConfigError
+        Naming the offending key.
+    """
+    if not (s.dt > 0 and s.t_max > 0 and s.tol > 0):
+        raise ConfigError(f"[sim] dt, t_max and tol must be positive, got {s}")
+    if isinstance(s.delay_steps, bool) or not isinstance(s.delay_steps, int) or s.delay_steps < 0:
+        raise ConfigError(f"[sim] delay_steps must be an integer >= 0, got {s.delay_steps!r}")
+    if s.settling not in SETTLING_RULES:
+        raise ConfigError(
+            f"[sim] settling must be one of {', '.join(map(repr, SETTLING_RULES))}, "
+            f"got {s.settling!r}"
+        )
+    if not (_number(s.hold_time) and s.hold_time >= 0):
+        raise ConfigError(f"[sim] hold_time must be a finite number >= 0, got {s.hold_time!r}")
+    if not isinstance(s.initial_torque, tuple) or not all(map(_number, s.initial_torque)):
+        raise ConfigError(
+            f"[sim] initial_torque must be a list of finite numbers, got {s.initial_torque!r}"
+        )

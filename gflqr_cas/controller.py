@@ -11,6 +11,11 @@ the fuzzy tree's parameters), ``plant`` the plant scale factors, ``mem`` the
 controller's memory (the last Riccati solution, used to warm-start the next one),
 ``ok`` is 1 when the law succeeded and ``aux`` what the law exposes for explanation.
 A law that needs a cold Riccati solve on its first step has a separate ``first`` step.
+
+Each step also exists without the plant: ``law(x, xstar, ctrl, plant, mem) -> (tau,
+mem_next, ok, aux)``, the same expressions, so that a loop can apply a torque other
+than the one just computed (a computation delay, :mod:`gflqr_cas.loop`) and advance
+the plant with :attr:`System.rk4` itself.
 """
 
 from __future__ import annotations
@@ -30,8 +35,10 @@ from .fuzzy import TreeShape, tree_outputs
 class StepFunctions:
     """The closed-loop step of one law: ``first`` for step 0, ``rest`` afterwards.
 
-    ``n_ctrl``/``n_mem``/``n_aux`` are the sizes of the controller parameters, memory
-    and explanation outputs; ``aux_names`` names the ``aux`` entries.
+    ``n_ctrl``/``n_mem`` are the sizes of the controller parameters and memory;
+    ``aux_names`` names the ``aux`` entries. ``law_first``/``law_rest`` are the same
+    steps without the plant prediction ``x_next`` (see the module docstring); when not
+    given, :class:`gflqr_cas.loop.ClosedLoop` derives them from ``first``/``rest``.
     """
 
     name: str
@@ -40,6 +47,8 @@ class StepFunctions:
     n_ctrl: int
     n_mem: int
     aux_names: tuple[str, ...]
+    law_first: ca.Function | None = None
+    law_rest: ca.Function | None = None
 
 
 def saturate(tau: ca.SX, tau_max: np.ndarray, enabled: bool = True) -> ca.SX:
@@ -69,19 +78,25 @@ def _step_function(
     mem_next: ca.SX,
     ok: ca.SX,
     aux: ca.SX,
-) -> ca.Function:
+) -> tuple[ca.Function, ca.Function]:
+    """The fused step (law and RK4) and the law alone, from the same expressions."""
     x, xstar, ctrl, plant, mem = syms
     x_next = system.rk4(x, tau, plant)
+    names_in = ["x", "xstar", "ctrl", "plant", "mem"]
     # Common-subexpression elimination: RK4 inlines f four times and the law
     # repeats the linearisation; merging shared nodes shortens the generated C.
     outs = ca.cse([x_next, tau, mem_next, ca.SX(ok), aux])
-    return ca.Function(
-        name,
-        [x, xstar, ctrl, plant, mem],
-        outs,
-        ["x", "xstar", "ctrl", "plant", "mem"],
-        ["x_next", "tau", "mem_next", "ok", "aux"],
+    step = ca.Function(
+        name, [*syms], outs, names_in, ["x_next", "tau", "mem_next", "ok", "aux"]
     )
+    law = ca.Function(
+        name + "_law",
+        [*syms],
+        ca.cse([tau, mem_next, ca.SX(ok), aux]),
+        names_in,
+        ["tau", "mem_next", "ok", "aux"],
+    )
+    return step, law
 
 
 def _all_finite(*exprs: ca.SX) -> ca.SX:
@@ -102,9 +117,9 @@ def static_gain_steps(system: System) -> StepFunctions:
     K = ca.reshape(ctrl, n, 2 * n)
     u = -K @ (x - xstar)
     tau = saturate(u, system.tau_max, system.cfg.plant.saturate)
-    f = _step_function("lqr_step", syms, system, tau, mem, _all_finite(x, u), u)
+    f, law = _step_function("lqr_step", syms, system, tau, mem, _all_finite(x, u), u)
     names = tuple(f"u{i + 1}" for i in range(n))
-    return StepFunctions("lqr", f, f, n * 2 * n, 1, names)
+    return StepFunctions("lqr", f, f, n * 2 * n, 1, names, law, law)
 
 
 def lqr_gain(system: System, xstar: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -173,14 +188,16 @@ def static_q_steps(system: System) -> StepFunctions:
         syms = _symbols(system, 2 * n, 4 * n * n)
         u, tau, _pvec, K, ok = _riccati_law(system, syms, syms[2], warm=False)
         kvec = ca.vertcat(ca.vec(K), ca.DM.zeros(4 * n * n - 2 * n * n))
-        first = _step_function("lqrq_first", syms, system, tau, kvec, ok, u)
+        first, law1 = _step_function("lqrq_first", syms, system, tau, kvec, ok, u)
         syms2 = _symbols(system, 2 * n, 4 * n * n)
         x2, xstar2, _c2, _p2, mem2 = syms2
         K2 = ca.reshape(mem2[: 2 * n * n], n, 2 * n)
         u2 = -K2 @ (x2 - xstar2)
         tau2 = saturate(u2, system.tau_max, system.cfg.plant.saturate)
-        rest = _step_function("lqrq_rest", syms2, system, tau2, mem2, _all_finite(x2, u2), u2)
-        return StepFunctions("lqr-q", first, rest, 2 * n, 4 * n * n, names)
+        rest, law2 = _step_function(
+            "lqrq_rest", syms2, system, tau2, mem2, _all_finite(x2, u2), u2
+        )
+        return StepFunctions("lqr-q", first, rest, 2 * n, 4 * n * n, names, law1, law2)
     fns = []
     for warm in (False, True):
         syms = _symbols(system, 2 * n, 4 * n * n)
@@ -188,7 +205,8 @@ def static_q_steps(system: System) -> StepFunctions:
         fns.append(
             _step_function("lqrq_step" + ("_warm" if warm else ""), syms, system, tau, pvec, ok, u)
         )
-    return StepFunctions("lqr-q", fns[0], fns[1], 2 * n, 4 * n * n, names)
+    (f1, l1), (f2, l2) = fns
+    return StepFunctions("lqr-q", f1, f2, 2 * n, 4 * n * n, names, l1, l2)
 
 
 def gflqr_steps(system: System, shape: TreeShape | None = None) -> StepFunctions:
@@ -219,4 +237,5 @@ def gflqr_steps(system: System, shape: TreeShape | None = None) -> StepFunctions
         + tuple(f"q{i + 1}" for i in range(2 * n))
         + tuple(f"u{i + 1}" for i in range(n))
     )
-    return StepFunctions("gflqr", fns[0], fns[1], shape.n_params, 4 * n * n, names)
+    (f1, l1), (f2, l2) = fns
+    return StepFunctions("gflqr", f1, f2, shape.n_params, 4 * n * n, names, l1, l2)

@@ -1,16 +1,18 @@
-"""Compiled rollout engine: CasADi-generated C for the closed-loop step, batched in C.
+"""Compiled rollout engine: a :class:`~gflqr_cas.loop.ClosedLoop` generated as C, batched in C.
 
-The step Functions of :mod:`gflqr_cas.controller` are generated as C, appended to
-``csrc/rollout.c`` (the batch loop with early stopping, IAC, cost and torque
-variance), compiled once with the system C compiler and loaded with ctypes. The
-library is cached under a hash of its source and compiler flags, so a second engine
-for the same law does not recompile. ctypes releases the GIL during the call, so
-batches run on all cores with plain threads; each call has its own buffers.
+The loop's law and plant Functions are generated as C, appended to ``csrc/rollout.c``
+(the batch loop: stop rule, fallback, delay line and cost, the C statement of
+:mod:`gflqr_cas.loop`), compiled once with the system C compiler and loaded with
+ctypes. Every setting of a run reaches the C loop in one struct filled from the loop
+(:class:`_Settings`). The library is cached under a hash of its source and compiler
+flags, so a second engine for the same law does not recompile. ctypes releases the
+GIL during the call, so batches run on all cores with plain threads; each call has
+its own buffers.
 
 The evaluation ``map`` stays injectable: :meth:`Engine.run` takes any
 ``map(function, chunks)`` (a Dask client's, for instance), and an :class:`Engine`
-pickles as its C source, so a worker compiles (or finds in its own cache) the same
-library.
+pickles as its C source and its loop's :class:`~gflqr_cas.loop.RunSettings`, so a
+worker compiles (or finds in its own cache) the same library and runs the same loop.
 """
 
 from __future__ import annotations
@@ -25,18 +27,16 @@ import tempfile
 import threading
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
+import platformdirs
 
-from .config import SimConfig
-from .controller import StepFunctions
 from .errors import ToolchainError
-from .rollout import RolloutResult, Status
+from .loop import BatchResult, ClosedLoop, RunSettings
 
 #: Flags: optimised, but no fast-math and no FMA contraction, so the compiled engine,
 #: the CasADi VM and the FMU round identically.
@@ -48,11 +48,15 @@ _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 
 
 def cache_dir() -> Path:
-    """Where compiled engines live: ``$GFLQR_CAS_CACHE`` or ``~/.cache/gflqr-cas``."""
+    """Where compiled engines live: ``$GFLQR_CAS_CACHE``, else the user cache folder.
+
+    The user cache folder is :func:`platformdirs.user_cache_dir` (``~/.cache/gflqr-cas``
+    on Linux, honouring ``XDG_CACHE_HOME``).
+    """
     root = os.environ.get("GFLQR_CAS_CACHE")
     if root:
         return Path(root)
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "gflqr-cas"
+    return Path(platformdirs.user_cache_dir("gflqr-cas", appauthor=False))
 
 
 def find_compiler() -> str:
@@ -106,46 +110,6 @@ def compile_library(
     return lib
 
 
-@dataclass
-class BatchResult:
-    """Results of a batch, one row per run (arrays of length ``n_runs``)."""
-
-    status: np.ndarray
-    steps: np.ndarray
-    ts: np.ndarray
-    cost: np.ndarray
-    iac: np.ndarray  # (n_runs, nu)
-    tau_var: np.ndarray  # (n_runs, nu)
-    cold_solves: np.ndarray  # (n_runs,) steps that used the cold law (step 0 and fallbacks)
-    # J with the settling time interpolated where the error crossed the tolerance (not
-    # quantised by dt): what optimisers rank by; ``cost`` is the SPEC's J.
-    cost_smooth: np.ndarray
-    states: np.ndarray | None = None  # (n_traj, max_steps + 1, nx), NaN after the stop
-    torques: np.ndarray | None = None  # (n_traj, max_steps, nu)
-    aux: np.ndarray | None = None  # (n_traj, max_steps, naux)
-
-    @property
-    def success(self) -> np.ndarray:
-        """Boolean mask of settled runs."""
-        return self.status == Status.SETTLED
-
-    def run(self, i: int) -> RolloutResult:
-        """Run ``i`` as a :class:`RolloutResult` (trajectory included if it was kept)."""
-        n = int(self.steps[i])
-        keep = self.states is not None and i < self.states.shape[0]
-        return RolloutResult(
-            status=Status(int(self.status[i])),
-            steps=n,
-            ts=float(self.ts[i]),
-            iac=self.iac[i].copy(),
-            cost=float(self.cost[i]),
-            tau_var=self.tau_var[i].copy(),
-            states=self.states[i, : n + 1].copy() if keep and self.states is not None else None,
-            torques=self.torques[i, :n].copy() if keep and self.torques is not None else None,
-            extras={"aux": self.aux[i, :n].copy()} if keep and self.aux is not None else {},
-        )
-
-
 def concat(results: Iterable[BatchResult]) -> BatchResult:
     """Join batch results in order (trajectories are kept from the first chunk only)."""
     parts = list(results)
@@ -165,53 +129,78 @@ def concat(results: Iterable[BatchResult]) -> BatchResult:
     )
 
 
+class _Settings(ctypes.Structure):
+    """``gf_settings`` of ``csrc/rollout.c``: every setting the C loop reads."""
+
+    _fields_ = (
+        ("dt", ctypes.c_double),
+        ("t_max", ctypes.c_double),
+        ("tol", ctypes.c_double),
+        ("max_steps", ctypes.c_long),
+        ("delay", ctypes.c_long),
+        ("hold", ctypes.c_long),
+        ("tau_max", _DOUBLE_P),
+        ("tau0", _DOUBLE_P),
+    )
+
+
+def generate_source(loop: ClosedLoop) -> str:
+    """The engine's C: the loop's law and plant Functions, then ``csrc/rollout.c``."""
+    first, rest, plant = loop.functions
+    gen = ca.CodeGenerator("gflqr_engine", {"with_header": False})
+    gen.add(_rename(first, "cl_first"))
+    gen.add(_rename(rest, "cl_rest"))
+    gen.add(_rename(plant, "cl_plant"))
+    driver = resources.files("gflqr_cas").joinpath("csrc/rollout.c").read_text()
+    return gen.dump() + "\n" + driver
+
+
 class Engine:
-    """A compiled law: batches of closed-loop runs in C.
+    """A compiled closed loop: batches of runs in C.
 
     Parameters
     ----------
-    steps:
-        The law's step Functions (see :mod:`gflqr_cas.controller`).
-    sim:
-        Simulation settings (dt must be the one the step Functions were built with).
-    tau_max:
-        Torque limits, for the cost.
-    threads:
+    loop : ClosedLoop
+        The law and every setting of the run (build engines with
+        :meth:`ClosedLoop.engine`, which caches them).
+    threads : int, optional
         Worker threads for :meth:`run` (default: the machine's cores).
     """
 
     def __init__(
         self,
-        steps: StepFunctions | None,
-        sim: SimConfig,
-        tau_max: np.ndarray,
+        loop: ClosedLoop | None,
         *,
         threads: int | None = None,
         source: str | None = None,
+        settings: RunSettings | None = None,
     ) -> None:
-        if source is None:
-            if steps is None:
-                raise ValueError("Engine needs step Functions or generated source")
-            named = StepFunctions(
-                steps.name,
-                _rename(steps.first, "cl_first"),
-                _rename(steps.rest, "cl_rest"),
-                steps.n_ctrl,
-                steps.n_mem,
-                steps.aux_names,
-            )
-            gen = ca.CodeGenerator("gflqr_engine", {"with_header": False})
-            gen.add(named.first)
-            gen.add(named.rest)
-            driver = resources.files("gflqr_cas").joinpath("csrc/rollout.c").read_text()
-            source = gen.dump() + "\n" + driver
+        if loop is not None:
+            source = loop.c_source()
+            settings = loop.settings
+        if source is None or settings is None:
+            raise ValueError("Engine needs a ClosedLoop (or generated source and settings)")
         self.source = source
-        self.sim = sim
-        self.tau_max = np.asarray(tau_max, dtype=float)
+        self.settings = settings
+        self.sim = settings.sim
+        self.tau_max = np.asarray(settings.tau_max, dtype=float)
+        self._tau0 = np.ascontiguousarray(settings.initial_torque, dtype=float)
+        self.max_run = settings.max_run
         self.threads = threads or os.cpu_count() or 1
         self.library_path = compile_library(source)
         self._load()
-
+        s = settings.sim
+        # Kept on the engine: the struct points into these arrays.
+        self._c_settings = _Settings(
+            s.dt,
+            s.t_max,
+            s.tol,
+            s.max_steps,
+            s.delay_steps,
+            s.hold_steps,
+            self.tau_max.ctypes.data_as(_DOUBLE_P),
+            self._tau0.ctypes.data_as(_DOUBLE_P),
+        )
     @property
     def _ncol(self) -> int:
         """Result columns: status, steps, Ts, J, IACs, torque variances, cold solves, J smooth."""
@@ -222,16 +211,12 @@ class Engine:
         fn = lib.gf_rollouts
         fn.restype = ctypes.c_int
         fn.argtypes = [
+            ctypes.POINTER(_Settings),
             ctypes.c_long,
             _DOUBLE_P,
             _DOUBLE_P,
             _DOUBLE_P,
             _DOUBLE_P,
-            _DOUBLE_P,
-            ctypes.c_double,
-            ctypes.c_double,
-            ctypes.c_double,
-            ctypes.c_long,
             _DOUBLE_P,
             ctypes.c_long,
             _DOUBLE_P,
@@ -253,7 +238,7 @@ class Engine:
 
     def __reduce__(self) -> tuple[Any, ...]:
         # Pickle as source: a worker on another machine compiles it (or hits its cache).
-        return (_engine_from_source, (self.source, self.sim, self.tau_max, self.threads))
+        return (_engine_from_source, (self.source, self.settings, self.threads))
 
     def _check(self, name: str, arr: np.ndarray, width: int, n: int) -> np.ndarray:
         a = np.ascontiguousarray(arr, dtype=np.float64)
@@ -279,23 +264,19 @@ class Engine:
         pa = self._check("plant", plant, self.nplant, n)
         ncol = self._ncol
         out = np.zeros((n, ncol))
-        ms = self.sim.max_steps
+        ms = self.max_run
         nt = min(n_traj, n)
         tx = np.full((max(nt, 1), ms + 1, self.nx), np.nan)
         tt = np.full((max(nt, 1), ms, self.nu), np.nan)
         ta = np.full((max(nt, 1), ms, max(self.naux, 1)), np.nan)
         p = lambda a: a.ctypes.data_as(_DOUBLE_P)  # noqa: E731
         rc = self._fn(
+            ctypes.byref(self._c_settings),
             n,
             p(x0a),
             p(xsa),
             p(ca_),
             p(pa),
-            p(np.ascontiguousarray(self.tau_max)),
-            self.sim.dt,
-            self.sim.t_max,
-            self.sim.tol,
-            ms,
             p(out),
             nt,
             p(tx),
@@ -368,18 +349,17 @@ def _run_piece(engine: Engine, piece: Piece) -> BatchResult:
     return engine.run_chunk(*piece)
 
 
-_ENGINES: dict[tuple[str, float, float, float, tuple[float, ...]], Engine] = {}
+_ENGINES: dict[tuple[str, RunSettings], Engine] = {}
 _ENGINES_LOCK = threading.Lock()
 
 
-def _engine_from_source(source: str, sim: SimConfig, tau_max: np.ndarray, threads: int) -> Engine:
-    # One Engine per source and settings in a process: unpickling many chunks reuses it.
-    # tau_max enters the cost, so it is part of the key too (same C, other limits).
-    limits = tuple(float(v) for v in np.asarray(tau_max).ravel())
-    key = (hashlib.sha256(source.encode()).hexdigest(), sim.dt, sim.t_max, sim.tol, limits)
+def _engine_from_source(source: str, settings: RunSettings, threads: int) -> Engine:
+    # One Engine per source and loop settings in a process: unpickling many chunks
+    # reuses it, and another loop's settings (limits, horizon, rule) never do.
+    key = (hashlib.sha256(source.encode()).hexdigest(), settings)
     with _ENGINES_LOCK:
         eng = _ENGINES.get(key)
         if eng is None:
-            eng = Engine(None, sim, tau_max, threads=threads, source=source)
+            eng = Engine(None, threads=threads, source=source, settings=settings)
             _ENGINES[key] = eng
         return eng
