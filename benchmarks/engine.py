@@ -26,10 +26,11 @@ import pinocchio as pin
 import scipy.linalg as sla
 
 from gflqr_cas.artifacts import load_controller
-from gflqr_cas.controller import gflqr_steps, lqr_gain, static_gain_steps
+from gflqr_cas.controller import lqr_gain
 from gflqr_cas.dynamics import build_system
 from gflqr_cas.engine import Engine
 from gflqr_cas.fuzzy import TreeShape, decode, random_genes, tree_outputs_numpy
+from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.scenarios import case_arrays, training_cases
 
 
@@ -106,10 +107,9 @@ def main() -> None:
     A, B = system.linearize(c.xstar)
 
     K = lqr_gain(system, c.xstar, q)
-    lqr_steps = static_gain_steps(system)
-    gf_steps = gflqr_steps(system, shape)
-    lqr_eng = Engine(lqr_steps, system.cfg.sim, system.tau_max)
-    gf_eng = Engine(gf_steps, system.cfg.sim, system.tau_max)
+    lqr_loop, gf_loop = ClosedLoop.static_gain(system), ClosedLoop.gflqr(system, shape)
+    lqr_steps, gf_steps = lqr_loop.steps, gf_loop.steps
+    lqr_eng, gf_eng = lqr_loop.engine(), gf_loop.engine()
 
     def gf_law(x):
         e = c.xstar[:2] - x[:2]

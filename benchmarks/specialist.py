@@ -19,10 +19,9 @@ import numpy as np
 
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
-from gflqr_cas.controller import gflqr_steps
 from gflqr_cas.dynamics import build_system
-from gflqr_cas.engine import Engine
 from gflqr_cas.fuzzy import TreeShape
+from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.scenarios import training_cases
 from gflqr_cas.training import Evaluator, GASettings, GeneticAlgorithm, seed_chromosomes
 
@@ -37,7 +36,7 @@ def main() -> None:
     cases = training_cases()
     base = compute_baseline(system, cases)
     shape = TreeShape()
-    engine = Engine(gflqr_steps(system, shape), system.cfg.sim, system.tau_max)
+    engine = ClosedLoop.gflqr(system, shape).engine()
     general = None
     if args.controller:
         ctrl = load_controller(args.controller)

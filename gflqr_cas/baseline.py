@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from .controller import static_q_steps
 from .dynamics import System
-from .engine import BatchResult, Engine, cache_dir
+from .engine import Engine, cache_dir
+from .loop import BatchResult, ClosedLoop
 from .scenarios import Case, case_arrays, training_cases
 
 Progress = Callable[[int, int], None]
@@ -203,7 +203,7 @@ def baseline_key(system: System, cases: list[Case], settings: BaselineSettings) 
 
 def static_lqr_engine(system: System, threads: int | None = None) -> Engine:
     """The compiled static-LQR law with ``ctrl = q`` (one Riccati solve per run)."""
-    return Engine(static_q_steps(system), system.cfg.sim, system.tau_max, threads=threads)
+    return ClosedLoop.static_q(system).engine(threads)
 
 
 def evaluate_static(

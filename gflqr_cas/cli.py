@@ -104,25 +104,16 @@ def simulate(
     q = _floats(q_text, 4, "--q")
     cfg = _config(config_path, urdf, gravity, tau_max)
 
-    from .controller import lqr_gain, parse_q, static_gain_steps
+    from .controller import lqr_gain, parse_q
     from .dynamics import build_system
-    from .rollout import simulate as run
+    from .loop import ClosedLoop
 
     system = build_system(cfg)
     qv = parse_q(q, 2 * system.n)
     x0 = np.r_[np.radians(start_deg), 0.0, 0.0]
     xstar = np.r_[np.radians(target_deg), 0.0, 0.0]
     K = lqr_gain(system, xstar, qv)
-    steps = static_gain_steps(system)
-    result = run(
-        steps,
-        x0,
-        xstar,
-        K.ravel(order="F"),
-        system.dyn.nominal_params,
-        cfg.sim,
-        system.tau_max,
-    )
+    result = ClosedLoop.static_gain(system).simulate(x0, xstar, K.ravel(order="F"))
     _print_values(result.summary(), as_json)
     if plot:
         from .plots import plot_trajectories

@@ -80,7 +80,7 @@ def _step_function(
     aux: ca.SX,
 ) -> tuple[ca.Function, ca.Function]:
     """The fused step (law and RK4) and the law alone, from the same expressions."""
-    x, xstar, ctrl, plant, mem = syms
+    x, plant = syms[0], syms[3]
     x_next = system.rk4(x, tau, plant)
     names_in = ["x", "xstar", "ctrl", "plant", "mem"]
     # Common-subexpression elimination: RK4 inlines f four times and the law

@@ -25,7 +25,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, cast
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -41,7 +41,7 @@ from .fuzzy import (
     strongest_rules,
     tree_outputs_numpy,
 )
-from .rollout import RolloutResult
+from .loop import RolloutResult
 
 __all__ = [
     "TRACE_TOLERANCE",
@@ -337,24 +337,15 @@ def _simulate(
 ) -> RolloutResult:
     # Imported here so that explain_text (and the CLI's `explain` without --trace)
     # does not build step Functions or need a C compiler.
-    from .controller import gflqr_steps
-    from .rollout import simulate
+    from .loop import ClosedLoop
 
+    loop = ClosedLoop.gflqr(system, ctrl.shape)
     if backend == "engine":
-        from .engine import Engine
-
-        eng = engine
-        if eng is None:
-            eng = Engine(gflqr_steps(system, ctrl.shape), system.cfg.sim, system.tau_max, threads=1)
+        eng = engine if engine is not None else loop.engine(threads=1)
         batch = eng.run(x0[None, :], xstar[None, :], ctrl.vector[None, :], plant[None, :], n_traj=1)
         return batch.run(0)
     if backend == "casadi":
-        steps = gflqr_steps(system, ctrl.shape)
-        # cast: rollout.Steps declares settable attributes, StepFunctions is frozen;
-        # simulate only reads them.
-        return simulate(
-            cast(Any, steps), x0, xstar, ctrl.vector, plant, system.cfg.sim, system.tau_max
-        )
+        return loop.simulate(x0, xstar, ctrl.vector, plant)
     raise ValueError(f"backend must be 'engine' or 'casadi', got {backend!r}")
 
 
@@ -388,7 +379,7 @@ def compute_trace(
         Initial and target joint angles in degrees (both at rest).
     backend : {'engine', 'casadi'}
         ``'engine'``: the compiled engine (what training and the robustness study
-        run); ``'casadi'``: the CasADi reference loop :func:`gflqr_cas.rollout.simulate`
+        run); ``'casadi'``: the CasADi reference loop :meth:`gflqr_cas.loop.ClosedLoop.simulate`
         (no C compiler needed; equal to the engine to 1e-9, see tests/test_engine.py).
     plant : array_like, shape (2n,), optional
         Plant scale factors (default nominal).

@@ -27,7 +27,7 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 from numpy.typing import ArrayLike, NDArray
 
 from .fuzzy import TreeParams, TreeShape, membership_numpy, mf_centres, mf_labels
-from .rollout import RolloutResult
+from .loop import RolloutResult
 
 FloatArray = NDArray[np.float64]
 

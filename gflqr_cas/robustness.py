@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from .engine import BatchResult, Engine
-from .rollout import Status
+from .engine import Engine
+from .loop import BatchResult, Status
 from .scenarios import Case
 
 CONTROLLERS = ("gflqr", "lqr")

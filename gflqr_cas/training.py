@@ -44,11 +44,11 @@ import numpy as np
 from deap import base, creator, tools
 
 from .baseline import Baseline
-from .controller import gflqr_steps
 from .dynamics import System
-from .engine import BatchResult, Engine
+from .engine import Engine
 from .fuzzy import TreeShape, decode
 from .genome import Genome, check_symmetry
+from .loop import BatchResult, ClosedLoop
 from .scenarios import Case, case_arrays
 
 if not hasattr(creator, "GflqrFitness"):
@@ -143,7 +143,7 @@ class Evaluator:
         chunk: int = 1024,
     ) -> None:
         self.shape = shape
-        self.engine = engine or Engine(gflqr_steps(system, shape), system.cfg.sim, system.tau_max)
+        self.engine = engine or ClosedLoop.gflqr(system, shape).engine()
         self.x0, self.xs = case_arrays(cases)
         self.ref = np.asarray(baseline.cost, dtype=float)
         if self.ref.shape != (len(cases),):

@@ -19,10 +19,9 @@ import numpy as np
 
 from .artifacts import TrainedController, check_compatible, load_controller
 from .baseline import Baseline, compute_baseline, static_lqr_engine
-from .controller import gflqr_steps, static_q_steps
 from .dynamics import System, build_system
-from .engine import Engine
 from .errors import ConfigError
+from .loop import ClosedLoop, RolloutResult
 from .robustness import (
     PAPER_DRAWS_PER_CASE,
     StudySettings,
@@ -31,7 +30,6 @@ from .robustness import (
     run_study,
     statistics,
 )
-from .rollout import RolloutResult, simulate
 from .scenarios import Case, training_cases
 
 COMPARISON_CASE = ((180.0, 0.0), (90.0, 45.0))
@@ -76,7 +74,7 @@ def robustness_job(
     cases = training_cases(system.cfg.cases)
     base = compute_baseline(system, cases)
     t0 = time.monotonic()
-    g_eng = Engine(gflqr_steps(system, ctrl.shape), system.cfg.sim, system.tau_max)
+    g_eng = ClosedLoop.gflqr(system, ctrl.shape).engine()
     l_eng = static_lqr_engine(system)
     table = run_study(
         cases,
@@ -103,19 +101,9 @@ def comparison_runs(
     start, target = (np.radians(v) for v in COMPARISON_CASE)
     case = next(c for c in cases if np.allclose(c.start, start) and np.allclose(c.target, target))
     ones = system.dyn.nominal_params
-    g = simulate(
-        gflqr_steps(system, ctrl.shape),
-        case.x0,
-        case.xstar,
-        ctrl.vector,
-        ones,
-        system.cfg.sim,
-        system.tau_max,
-    )
+    g = ClosedLoop.gflqr(system, ctrl.shape).simulate(case.x0, case.xstar, ctrl.vector, ones)
     q = 10.0 ** base.log10_q[case.index]
-    lq = simulate(
-        static_q_steps(system), case.x0, case.xstar, q, ones, system.cfg.sim, system.tau_max
-    )
+    lq = ClosedLoop.static_q(system).simulate(case.x0, case.xstar, q, ones)
     return case, g, lq
 
 
@@ -157,7 +145,7 @@ def per_case_table(
     from .scenarios import case_arrays
 
     x0, xs = case_arrays(cases)
-    g = Engine(gflqr_steps(system, ctrl.shape), system.cfg.sim, system.tau_max).run(
+    g = ClosedLoop.gflqr(system, ctrl.shape).engine().run(
         x0, xs, ctrl.vector, np.ones(4)
     )
     rows = []

@@ -6,8 +6,8 @@ import numpy as np
 import pinocchio as pin
 import scipy.linalg as sla
 
-from gflqr_cas.controller import lqr_gain, static_gain_steps, static_q_steps
-from gflqr_cas.rollout import Status, simulate
+from gflqr_cas.controller import lqr_gain
+from gflqr_cas.loop import ClosedLoop, Status
 from gflqr_cas.scenarios import training_cases
 
 Q = np.array([100.0, 100.0, 1.0, 1.0])
@@ -54,15 +54,7 @@ def numpy_closed_loop(system, x0, xstar, q):
 def test_paper_case_settles_and_matches_numpy(system) -> None:
     case = next(c for c in training_cases() if c.label == "(180,0)->(90,45)")
     K = lqr_gain(system, case.xstar, Q)
-    run = simulate(
-        static_gain_steps(system),
-        case.x0,
-        case.xstar,
-        K.ravel(order="F"),
-        system.dyn.nominal_params,
-        system.cfg.sim,
-        system.tau_max,
-    )
+    run = ClosedLoop.static_gain(system).simulate(case.x0, case.xstar, K.ravel(order="F"))
     assert run.status == Status.SETTLED
     states, taus, ts, iac, cost = numpy_closed_loop(system, case.x0, case.xstar, Q)
     assert run.steps == len(taus)
@@ -78,24 +70,8 @@ def test_static_q_law_equals_precomputed_gain(system) -> None:
     """Solving the Riccati equation inside the step gives the precomputed-gain run."""
     case = training_cases()[30]
     K = lqr_gain(system, case.xstar, Q)
-    a = simulate(
-        static_gain_steps(system),
-        case.x0,
-        case.xstar,
-        K.ravel(order="F"),
-        system.dyn.nominal_params,
-        system.cfg.sim,
-        system.tau_max,
-    )
-    b = simulate(
-        static_q_steps(system),
-        case.x0,
-        case.xstar,
-        Q,
-        system.dyn.nominal_params,
-        system.cfg.sim,
-        system.tau_max,
-    )
+    a = ClosedLoop.static_gain(system).simulate(case.x0, case.xstar, K.ravel(order="F"))
+    b = ClosedLoop.static_q(system).simulate(case.x0, case.xstar, Q)
     assert a.steps == b.steps
     np.testing.assert_allclose(a.states, b.states, atol=1e-9)
 
@@ -103,15 +79,7 @@ def test_static_q_law_equals_precomputed_gain(system) -> None:
 def test_nonfinite_state_ends_the_run(system) -> None:
     case = training_cases()[0]
     K = np.full(8, np.nan)
-    run = simulate(
-        static_gain_steps(system),
-        case.x0,
-        case.xstar,
-        K,
-        system.dyn.nominal_params,
-        system.cfg.sim,
-        system.tau_max,
-    )
+    run = ClosedLoop.static_gain(system).simulate(case.x0, case.xstar, K)
     assert run.status in (Status.NONFINITE, Status.CARE_FAILED)
     assert not run.success
     assert run.ts == system.cfg.sim.t_max

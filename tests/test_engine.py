@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from gflqr_cas import engine as engine_mod
-from gflqr_cas.controller import lqr_gain, static_gain_steps
+from gflqr_cas.controller import lqr_gain
 from gflqr_cas.engine import Engine
 from gflqr_cas.errors import ToolchainError
-from gflqr_cas.rollout import simulate
+from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.scenarios import case_arrays, parameter_draws, training_cases
 
 Q_SETTLING = np.array([100.0, 100.0, 1.0, 1.0])  # settles all 88 cases on the nominal arm
@@ -23,15 +23,14 @@ def lqr_setup(system):
     cases = training_cases()
     x0, xs = case_arrays(cases)
     K = np.array([lqr_gain(system, c.xstar, Q_SETTLING).ravel(order="F") for c in cases])
-    steps = static_gain_steps(system)
-    eng = Engine(steps, system.cfg.sim, system.tau_max)
-    return cases, x0, xs, K, steps, eng
+    loop = ClosedLoop.static_gain(system)
+    return cases, x0, xs, K, loop, loop.engine()
 
 
-def _assert_same_as_reference(system, steps, eng, x0, xs, ctrl, plant) -> None:
+def _assert_same_as_reference(loop, eng, x0, xs, ctrl, plant) -> None:
     batch = eng.run(x0, xs, ctrl, plant, n_traj=len(x0))
     for i in range(len(x0)):
-        ref = simulate(steps, x0[i], xs[i], ctrl[i], plant[i], system.cfg.sim, system.tau_max)
+        ref = loop.simulate(x0[i], xs[i], ctrl[i], plant[i])
         got = batch.run(i)
         assert got.steps == ref.steps, f"case {i}: {got.steps} vs {ref.steps} steps"
         assert got.status == ref.status
@@ -43,15 +42,15 @@ def _assert_same_as_reference(system, steps, eng, x0, xs, ctrl, plant) -> None:
 
 
 def test_static_lqr_matches_reference_loop_on_88_cases(system, lqr_setup) -> None:
-    _cases, x0, xs, K, steps, eng = lqr_setup
+    _cases, x0, xs, K, loop, eng = lqr_setup
     plant = np.ones((len(x0), 4))
-    _assert_same_as_reference(system, steps, eng, x0, xs, K, plant)
+    _assert_same_as_reference(loop, eng, x0, xs, K, plant)
 
 
 def test_static_lqr_matches_reference_with_perturbed_plants(system, lqr_setup) -> None:
-    _cases, x0, xs, K, steps, eng = lqr_setup
+    _cases, x0, xs, K, loop, eng = lqr_setup
     plant = parameter_draws(len(x0), 0.10, seed=7)
-    _assert_same_as_reference(system, steps, eng, x0, xs, K, plant)
+    _assert_same_as_reference(loop, eng, x0, xs, K, plant)
 
 
 def test_smoothed_cost_interpolates_the_settling_time(system, lqr_setup) -> None:
@@ -76,33 +75,33 @@ def test_smoothed_cost_interpolates_the_settling_time(system, lqr_setup) -> None
 
 
 def test_results_do_not_depend_on_threads_or_chunks(system, lqr_setup) -> None:
-    _cases, x0, xs, K, steps, _eng = lqr_setup
+    _cases, x0, xs, K, loop, _eng = lqr_setup
     plant = parameter_draws(len(x0), 0.10, seed=3)
-    one = Engine(steps, system.cfg.sim, system.tau_max, threads=1).run(x0, xs, K, plant)
-    two = Engine(steps, system.cfg.sim, system.tau_max, threads=2).run(x0, xs, K, plant, chunk=7)
+    one = Engine(loop, threads=1).run(x0, xs, K, plant)
+    two = Engine(loop, threads=2).run(x0, xs, K, plant, chunk=7)
     np.testing.assert_array_equal(one.cost, two.cost)
     np.testing.assert_array_equal(one.steps, two.steps)
 
 
 def test_second_engine_does_not_recompile(system, lqr_setup, monkeypatch) -> None:
-    *_, steps, eng = lqr_setup
+    *_, loop, eng = lqr_setup
     mtime = Path(eng.library_path).stat().st_mtime_ns
 
     def no_compiler(*args, **kwargs):
         raise AssertionError("the compiler was called although the library is cached")
 
     monkeypatch.setattr(engine_mod.subprocess, "run", no_compiler)
-    again = Engine(steps, system.cfg.sim, system.tau_max)
+    again = Engine(loop)
     assert again.library_path == eng.library_path
     assert Path(again.library_path).stat().st_mtime_ns == mtime
 
 
 def test_missing_compiler_is_a_clear_error(system, lqr_setup, monkeypatch, tmp_path) -> None:
-    *_, steps, _eng = lqr_setup
+    *_, loop, _eng = lqr_setup
     monkeypatch.setenv("GFLQR_CAS_CACHE", str(tmp_path))  # empty cache: must compile
     monkeypatch.setenv("CC", "no-such-compiler-xyz")
     with pytest.raises(ToolchainError, match=r"no C compiler found.*install gcc"):
-        Engine(steps, system.cfg.sim, system.tau_max)
+        Engine(loop)
 
 
 def test_concurrent_batches_share_no_state(system, lqr_setup) -> None:
@@ -159,7 +158,6 @@ def _settling_tree(system):
 @pytest.mark.parametrize("tree", ["settling", "random"])
 @pytest.mark.parametrize("perturbed", [False, True], ids=["nominal", "perturbed"])
 def test_gflqr_matches_reference_loop(system, tree, perturbed) -> None:
-    from gflqr_cas.controller import gflqr_steps
     from gflqr_cas.fuzzy import TreeShape, decode, random_genes
 
     if tree == "settling":
@@ -169,13 +167,13 @@ def test_gflqr_matches_reference_loop(system, tree, perturbed) -> None:
         shape = TreeShape()
         vec = decode(shape, random_genes(shape, np.random.default_rng(4))).to_vector()
         idx = np.arange(0, 88, 11)  # long (599-step) runs: a sample keeps the test quick
-    steps = gflqr_steps(system, shape)
-    eng = Engine(steps, system.cfg.sim, system.tau_max)
+    loop = ClosedLoop.gflqr(system, shape)
+    eng = loop.engine()
     x0, xs = case_arrays(training_cases())
     x0, xs = x0[idx], xs[idx]
     ctrl = np.tile(vec, (len(idx), 1))
     plant = parameter_draws(len(idx), 0.10, seed=9) if perturbed else np.ones((len(idx), 4))
-    _assert_same_as_reference(system, steps, eng, x0, xs, ctrl, plant)
+    _assert_same_as_reference(loop, eng, x0, xs, ctrl, plant)
     if tree == "settling":
         batch = eng.run(x0, xs, ctrl, plant)
         assert batch.success.mean() > 0.5 and len(np.unique(batch.steps)) > 10
@@ -183,8 +181,8 @@ def test_gflqr_matches_reference_loop(system, tree, perturbed) -> None:
 
 def test_library_of_another_version_is_refused(system, lqr_setup, monkeypatch) -> None:
     """A library whose rows are wider or narrower than Python reads is never run."""
-    _cases, _x0, _xs, _K, steps, eng = lqr_setup
+    _cases, _x0, _xs, _K, loop, eng = lqr_setup
     wrong = eng._ncol + 1
     monkeypatch.setattr(Engine, "_ncol", property(lambda self: wrong))
     with pytest.raises(ToolchainError, match="built from another version"):
-        Engine(steps, system.cfg.sim, system.tau_max)
+        Engine(loop)

@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 
 from gflqr_cas.cli import main
-from gflqr_cas.controller import gflqr_steps
-from gflqr_cas.engine import Engine
 from gflqr_cas.fuzzy import TreeShape, decode, random_genes, tree_outputs_numpy
 from gflqr_cas.genome import Genome
+from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.scenarios import case_arrays, training_cases
 
 SHAPE = TreeShape()
@@ -80,7 +79,7 @@ def test_symmetric_tree_treats_mirror_cases_alike(system) -> None:
     # A calm tree: every Q rule at one level, bounds around typical optimal weights.
     red = g.reduce(np.array([[1] * 18 + [3] * 196 + [28, 32, 31, 35, 24, 28, 12, 16]]))
     vec = decode(SHAPE, g.expand(red)[0]).to_vector()
-    eng = Engine(gflqr_steps(system, SHAPE), system.cfg.sim, system.tau_max)
+    eng = ClosedLoop.gflqr(system, SHAPE).engine()
     x0, xs = case_arrays(cases)
     res = eng.run(x0, xs, np.tile(vec, (len(cases), 1)), np.ones(eng.nplant))
     index = {c.label: c.index for c in cases}

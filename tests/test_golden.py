@@ -5,6 +5,12 @@ per-case optimal static LQR, nominal and on perturbed plants; one engine traject
 the Python reference loop on the same case; the shipped controller's score. Compared
 with ``np.array_equal`` (no tolerance): a refactor that changes any of these changed
 a number, and the data must never be regenerated to make this pass.
+
+One deliberate exception, the reference loop's torque variance: it was recorded when
+the Python loop used numpy's two-pass variance and the C loop the one-pass
+``E[τ²] − E[τ]²``. The two are now one formula (the C one, so the engine's columns stay
+bit-identical): the reference loop must equal the engine's recorded variance of the
+same case bit for bit, and the recorded two-pass value to rounding (1e-12).
 """
 
 from __future__ import annotations
@@ -17,10 +23,8 @@ import pytest
 
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
-from gflqr_cas.controller import gflqr_steps, static_q_steps
-from gflqr_cas.engine import Engine
+from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.robustness import draws_for_case
-from gflqr_cas.rollout import simulate
 from gflqr_cas.scenarios import case_arrays, training_cases
 from gflqr_cas.training import Evaluator
 
@@ -37,8 +41,8 @@ def setup(system):
     base = compute_baseline(system, cases)
     draws = np.concatenate([draws_for_case(c.index, 3, 0.10, 0) for c in cases])
     rep = np.repeat(np.arange(len(cases)), 3)
-    g = Engine(gflqr_steps(system, ctrl.shape), system.cfg.sim, system.tau_max)
-    lq = Engine(static_q_steps(system), system.cfg.sim, system.tau_max)
+    g = ClosedLoop.gflqr(system, ctrl.shape).engine()
+    lq = ClosedLoop.static_q(system).engine()
     return cases, x0, xs, ctrl, base, draws, rep, g, lq
 
 
@@ -69,20 +73,14 @@ def test_trajectory_and_reference_loop_bit_identical(system, setup) -> None:
     assert np.array_equal(tr.states, GOLDEN["trajectory"]["states"])
     assert np.array_equal(tr.torques, GOLDEN["trajectory"]["torques"])
     assert np.array_equal(tr.extras["aux"], GOLDEN["trajectory"]["aux"])
-    ref = simulate(
-        gflqr_steps(system, ctrl.shape),
-        x0[i],
-        xs[i],
-        ctrl.vector,
-        np.ones(4),
-        system.cfg.sim,
-        system.tau_max,
-    )
+    ref = ClosedLoop.gflqr(system, ctrl.shape).simulate(x0[i], xs[i], ctrl.vector, np.ones(4))
     want = GOLDEN["reference_loop"]
     assert ref.steps == want["steps"]
     assert ref.cost == want["cost"] and ref.ts == want["ts"]
     assert np.array_equal(ref.iac, want["iac"])
-    assert np.array_equal(ref.tau_var, want["tau_var"])
+    # One variance formula now (see the module docstring): the engine's, bit for bit.
+    assert np.array_equal(ref.tau_var, GOLDEN["gflqr_nominal"]["tau_var"][i])
+    np.testing.assert_allclose(ref.tau_var, want["tau_var"], rtol=1e-12, atol=0)
     assert np.array_equal(ref.states, want["states"])
     assert np.array_equal(ref.torques, want["torques"])
 

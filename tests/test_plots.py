@@ -17,7 +17,7 @@ from helpers import fixed_genes
 
 from gflqr_cas import plots
 from gflqr_cas.fuzzy import TreeShape, decode, tree_outputs_numpy
-from gflqr_cas.rollout import RolloutResult, Status
+from gflqr_cas.loop import RolloutResult, Status
 
 SHAPE = TreeShape()
 

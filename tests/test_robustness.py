@@ -72,15 +72,14 @@ def test_study_resumes_without_redoing_chunks_and_pairs_draws(system, tmp_path) 
     from helpers import fixed_genes
 
     from gflqr_cas.baseline import static_lqr_engine
-    from gflqr_cas.controller import gflqr_steps
-    from gflqr_cas.engine import Engine
     from gflqr_cas.fuzzy import TreeShape, decode
+    from gflqr_cas.loop import ClosedLoop
     from gflqr_cas.robustness import StudySettings, run_study
     from gflqr_cas.scenarios import training_cases
 
     shape = TreeShape()
     cases = training_cases()[:2]
-    g_eng = Engine(gflqr_steps(system, shape), system.cfg.sim, system.tau_max)
+    g_eng = ClosedLoop.gflqr(system, shape).engine()
     l_eng = static_lqr_engine(system)
     vec = decode(shape, fixed_genes(shape)).to_vector()
     q = np.tile([100.0, 100.0, 1.0, 1.0], (88, 1))

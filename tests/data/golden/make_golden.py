@@ -2,7 +2,9 @@
 
 Run once, before a refactor, with the code as it was: ``python tests/data/golden/make_golden.py``.
 Recorded at commit a1fb8b5 (session 3's starting point). Never regenerate it to make a
-test pass: a difference means a number changed.
+test pass: a difference means a number changed. (Its calls are kept up to date with
+the API; the reference loop's ``tau_var`` was recorded with the two-pass variance the
+Python loop used then, see tests/test_golden.py.)
 """
 
 from __future__ import annotations
@@ -15,11 +17,9 @@ import numpy as np
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
 from gflqr_cas.config import Config
-from gflqr_cas.controller import gflqr_steps, static_q_steps
 from gflqr_cas.dynamics import build_system
-from gflqr_cas.engine import Engine
+from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.robustness import draws_for_case
-from gflqr_cas.rollout import simulate
 from gflqr_cas.scenarios import case_arrays, training_cases
 from gflqr_cas.training import Evaluator
 
@@ -43,8 +43,8 @@ def main() -> None:
     vec = ctrl.vector
     draws = np.concatenate([draws_for_case(c.index, 3, 0.10, 0) for c in cases])
     rep = np.repeat(np.arange(len(cases)), 3)
-    g = Engine(gflqr_steps(system, ctrl.shape), system.cfg.sim, system.tau_max)
-    lq = Engine(static_q_steps(system), system.cfg.sim, system.tau_max)
+    g = ClosedLoop.gflqr(system, ctrl.shape).engine()
+    lq = ClosedLoop.static_q(system).engine()
     q = 10.0**base.log10_q
     out: dict = {}
     out["gflqr_nominal"] = _batch(g.run(x0, xs, vec, np.ones(4)))
@@ -59,15 +59,7 @@ def main() -> None:
         "torques": tr.torques.tolist(),
         "aux": tr.extras["aux"].tolist(),
     }
-    ref = simulate(
-        gflqr_steps(system, ctrl.shape),
-        x0[i],
-        xs[i],
-        vec,
-        np.ones(4),
-        system.cfg.sim,
-        system.tau_max,
-    )
+    ref = ClosedLoop.gflqr(system, ctrl.shape).simulate(x0[i], xs[i], vec, np.ones(4))
     out["reference_loop"] = {
         "steps": ref.steps,
         "cost": ref.cost,
