@@ -119,9 +119,21 @@ class Config:
     lqr: LqrConfig = field(default_factory=LqrConfig)
     cases: CasesConfig = field(default_factory=CasesConfig)
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict (JSON/TOML friendly)."""
-        return dataclasses.asdict(self)
+    def to_dict(self, *, compact: bool = False) -> dict[str, Any]:
+        """Plain dict (JSON/TOML friendly).
+
+        With ``compact``, settings added after the first release (:data:`_ADDED_LATER`)
+        are left out while at their defaults: what :meth:`digest` hashes, and what a
+        report of a paper-convention run shows.
+        """
+        data = dataclasses.asdict(self)
+        if compact:
+            for section, names in _ADDED_LATER.items():
+                default = _SECTIONS[section]()
+                for name in names:
+                    if getattr(getattr(self, section), name) == getattr(default, name):
+                        del data[section][name]
+        return data
 
     def digest(self, *parts: str) -> str:
         """A stable hash of this config (and extra strings), for cache keys.
@@ -130,12 +142,7 @@ class Config:
         only when they differ from their defaults, so every key computed before they
         existed (the shipped baseline's, users' caches) still names the same result.
         """
-        data = self.to_dict()
-        for section, names in _ADDED_LATER.items():
-            default = _SECTIONS[section]()
-            for name in names:
-                if getattr(getattr(self, section), name) == getattr(default, name):
-                    del data[section][name]
+        data = self.to_dict(compact=True)
         blob = json.dumps(data, sort_keys=True) + "|".join(parts)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

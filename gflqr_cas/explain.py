@@ -165,7 +165,7 @@ def explain_text(ctrl: TrainedController) -> str:
     lines.append(f"  gravity = {_summarise(m.get('gravity', []))} m/s^2")
     lines.append("")
     lines.append("Settings (SI units: s, rad, N m; none = the default: paper arm, URDF efforts)")
-    cfg = ctrl.config.to_dict()
+    cfg = ctrl.config.to_dict(compact=True)
     for section in ("plant", "sim", "lqr"):
         lines.append(_settings_line(section, cfg[section]))
     lines.append("")

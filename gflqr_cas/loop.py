@@ -335,13 +335,17 @@ def _law(system: System, kind: str, shape: TreeShape | None) -> _Law:
                 steps = static_q_steps(system)
             else:
                 steps = static_gain_steps(system)
-            cache[key] = _Law(
-                steps,
-                steps.law_first or _law_only(steps.first),
-                steps.law_rest or _law_only(steps.rest),
-                system.rk4,
-            )
+            cache[key] = _law_of(system, steps)
         return cache[key]
+
+
+def _law_of(system: System, steps: StepFunctions) -> _Law:
+    return _Law(
+        steps,
+        steps.law_first or _law_only(steps.first),
+        steps.law_rest or _law_only(steps.rest),
+        system.rk4,
+    )
 
 
 class ClosedLoop:
@@ -362,7 +366,12 @@ class ClosedLoop:
     """
 
     def __init__(
-        self, system: System, kind: str, shape: TreeShape | None, sim: SimConfig
+        self,
+        system: System,
+        kind: str,
+        shape: TreeShape | None,
+        sim: SimConfig,
+        law: _Law | None = None,
     ) -> None:
         validate_sim(sim)
         if sim.dt != system.cfg.sim.dt:
@@ -378,7 +387,7 @@ class ClosedLoop:
             )
         self.system = system
         self.kind, self.shape = kind, shape
-        self._law = law = _law(system, kind, shape)
+        self._law = law = law or _law(system, kind, shape)
         self.sim = sim
         self.name = law.steps.name
         self.tau_max = np.asarray(system.tau_max, dtype=float)
@@ -425,9 +434,19 @@ class ClosedLoop:
         """Static LQR with a fixed gain: ``ctrl = vec(K)`` (column-major)."""
         return cls._cached(system, "static_gain", None, sim)
 
+    @classmethod
+    def from_steps(
+        cls, system: System, steps: StepFunctions, sim: SimConfig | None = None
+    ) -> ClosedLoop:
+        """A loop around step Functions built elsewhere (not cached: the caller keeps it)."""
+        return cls(system, "steps", None, sim or system.cfg.sim, _law_of(system, steps))
+
     def with_sim(self, **changes: Any) -> ClosedLoop:
         """The same law under other run settings (``dt`` excepted), e.g. ``delay_steps=1``."""
-        return self._cached(self.system, self.kind, self.shape, replace(self.sim, **changes))
+        sim = replace(self.sim, **changes)
+        if self.kind == "steps":
+            return ClosedLoop(self.system, self.kind, None, sim, self._law)
+        return self._cached(self.system, self.kind, self.shape, sim)
 
     # ----------------------------------------------------------------- the step
 

@@ -309,3 +309,18 @@ def test_pickled_engine_keeps_its_loop_settings(system, shipped) -> None:
             assert np.array_equal(getattr(ra, col), getattr(rb, col)), col
     ones = np.ones(4)
     assert not np.array_equal(p2.run(x0, xs, q, ones).cost, l2.run(x0, xs, q, ones).cost)
+
+
+def test_a_loop_around_given_steps_runs_as_the_built_one(system, shipped) -> None:
+    """Step Functions from elsewhere (no law-only Functions: derived from the fused step)."""
+    from gflqr_cas.controller import StepFunctions, static_q_steps
+
+    x0, xs, _ctrl, q = shipped
+    s = static_q_steps(system)
+    given = StepFunctions(s.name, s.first, s.rest, s.n_ctrl, s.n_mem, s.aux_names)
+    loop = ClosedLoop.from_steps(system, given).with_sim(delay_steps=1, settling="hold")
+    built = ClosedLoop.static_q(system).with_sim(delay_steps=1, settling="hold")
+    a, b = loop.engine().run(x0, xs, q, np.ones(4)), built.engine().run(x0, xs, q, np.ones(4))
+    for col in COLUMNS:
+        assert np.array_equal(getattr(a, col), getattr(b, col)), col
+    assert loop.simulate(x0[7], xs[7], q[7]).cost == b.cost[7]
