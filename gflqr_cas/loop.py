@@ -23,7 +23,6 @@ loop (``csrc/rollout.c``) restates the same rule and is pinned to this one by
 from __future__ import annotations
 
 import threading
-import weakref
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from typing import TYPE_CHECKING, Any
@@ -310,23 +309,23 @@ class _Law:
     generated: dict[str, str] = field(default_factory=dict, compare=False)
 
 
-_LAWS: dict[int, dict[tuple[Any, ...], _Law]] = {}
-_LOOPS: dict[int, dict[tuple[Any, ...], ClosedLoop]] = {}
 _LOCK = threading.RLock()
 
 
-def _per_system(table: dict[int, dict[tuple[Any, ...], Any]], system: System) -> dict:
-    """The cache of ``system`` in ``table``, dropped when the system is collected."""
-    key = id(system)
-    if key not in table:
-        table[key] = {}
-        weakref.finalize(system, table.pop, key, None)
-    return table[key]
+def _per_system(system: System, table: str) -> dict[tuple[Any, ...], Any]:
+    """A cache kept on ``system`` itself, so it lives and dies with the system.
+
+    (A module-level table keyed by the system would keep every system alive.) The
+    frozen dataclass refuses attribute assignment, not its instance dictionary; its
+    equality and repr read the fields only.
+    """
+    cache: dict[tuple[Any, ...], Any] = system.__dict__.setdefault(table, {})
+    return cache
 
 
 def _law(system: System, kind: str, shape: TreeShape | None) -> _Law:
     with _LOCK:
-        cache = _per_system(_LAWS, system)
+        cache = _per_system(system, "_gflqr_laws")
         key = (kind, shape)
         if key not in cache:
             if kind == "gflqr":
@@ -409,7 +408,7 @@ class ClosedLoop:
     ) -> ClosedLoop:
         sim = sim or system.cfg.sim
         with _LOCK:
-            cache = _per_system(_LOOPS, system)
+            cache = _per_system(system, "_gflqr_loops")
             key = (kind, shape, sim)
             if key not in cache:
                 cache[key] = cls(system, kind, shape, sim)
