@@ -55,10 +55,10 @@ from . import __version__
 from .config import SimConfig
 from .controller import StepFunctions, gflqr_steps
 from .dynamics import System, build_system, rk4_expr
-from .engine import CFLAGS, Engine, find_compiler
+from .engine import CFLAGS, find_compiler
 from .errors import GflqrError, ToolchainError
+from .loop import ClosedLoop, Status
 from .paper import COMPARISON_CASE
-from .rollout import Status
 from .scenarios import case_arrays, training_cases
 
 if TYPE_CHECKING:
@@ -719,7 +719,7 @@ def reference_csv(steps: StepFunctions, ctrl: np.ndarray, system: System) -> str
     """
     n = system.n
     x0, xs = _reference_case(system)
-    eng = Engine(steps, system.cfg.sim, system.tau_max, threads=1)
+    eng = ClosedLoop.from_steps(system, steps).engine(threads=1)
     res = eng.run(
         x0[None], xs[None], np.asarray(ctrl, float)[None], system.dyn.nominal_params[None], n_traj=1
     ).run(0)
@@ -1634,7 +1634,7 @@ def _check_closed_loop(
     report.n_cases = len(picked)
     sim = system.cfg.sim
     with _timer(report, "engine"):
-        eng = Engine(steps, sim, system.tau_max)
+        eng = ClosedLoop.from_steps(system, steps, sim).engine()
         ref = eng.run(x0, xs, values, system.dyn.nominal_params, n_traj=len(picked))
     version = 2 if report.fmi_version == "2.0" else 3
     with contextlib.ExitStack() as stack:

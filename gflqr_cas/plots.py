@@ -27,8 +27,8 @@ from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 from numpy.typing import ArrayLike, NDArray
 
 from .fuzzy import TreeParams, TreeShape, mf_centres, mf_labels, tsk2_numpy
+from .loop import RolloutResult
 from .paper import PAPER_SCORE, PAPER_SUCCESS
-from .rollout import RolloutResult
 
 FloatArray = NDArray[np.float64]
 

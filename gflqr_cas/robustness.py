@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from .engine import BatchResult, Engine
+from .engine import Engine
+from .loop import BatchResult, Status
 from .paper import PAPER_SUCCESS
-from .rollout import Status
 from .scenarios import Case
 
 CONTROLLERS = ("gflqr", "lqr")

@@ -24,10 +24,9 @@ from gflqr_cas.artifacts import TrainedController, make_controller
 from gflqr_cas.config import Config, PlantConfig
 from gflqr_cas.controller import StepFunctions, gflqr_steps, static_gain_steps
 from gflqr_cas.dynamics import System, build_system
-from gflqr_cas.engine import Engine
 from gflqr_cas.fuzzy import TreeParams, TreeShape
 from gflqr_cas.genome import bid_level_values, encode, q_level_values
-from gflqr_cas.rollout import Status
+from gflqr_cas.loop import ClosedLoop, Status
 from gflqr_cas.scenarios import case_arrays, parameter_draws, training_cases
 
 Q_SETTLING = np.array([100.0, 100.0, 1.0, 1.0])  # settles all 88 cases on the nominal arm
@@ -296,7 +295,7 @@ def test_static_lqr_with_per_case_gains_as_parameters(
     system = built.system
     steps, K = built.lqr
     x0, xs = cases
-    ref = Engine(steps, system.cfg.sim, system.tau_max).run(x0, xs, K, np.ones(4), n_traj=88)
+    ref = ClosedLoop.from_steps(system, steps).engine().run(x0, xs, K, np.ones(4), n_traj=88)
     assert ref.states is not None and ref.torques is not None
     with (
         fmu.FmuSlave(built.get("lqr", version)) as ctrl,
@@ -319,7 +318,7 @@ def test_perturbed_plant_parameters_match_the_engine(built: Built, cases: Any) -
     pick = list(SUBSET[:6])
     plants = parameter_draws(len(pick), 0.10, seed=7)
     steps = gflqr_steps(system, built.gf.shape)
-    ref = Engine(steps, system.cfg.sim, system.tau_max).run(
+    ref = ClosedLoop.from_steps(system, steps).engine().run(
         x0[pick], xs[pick], built.gf.vector, plants, n_traj=len(pick)
     )
     assert ref.states is not None
@@ -340,7 +339,7 @@ def test_tau_max_is_a_real_parameter(built: Built, cases: Any, tmp_path: Path) -
     x0, xs = cases
     i = 66
     steps = gflqr_steps(low_system, built.gf.shape)
-    ref = Engine(steps, low_system.cfg.sim, low_system.tau_max).run(
+    ref = ClosedLoop.from_steps(low_system, steps).engine().run(
         x0[i], xs[i], built.gf.vector, np.ones(4), n_traj=1
     )
     assert ref.torques is not None

@@ -20,7 +20,7 @@ from helpers import fixed_genes
 from gflqr_cas import plots
 from gflqr_cas.fuzzy import TreeShape, membership_numpy, tree_outputs_numpy, tsk2_numpy
 from gflqr_cas.genome import decode
-from gflqr_cas.rollout import RolloutResult, Status
+from gflqr_cas.loop import RolloutResult, Status
 
 SHAPE = TreeShape()
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -54,21 +54,16 @@ def comparison_runs(system: Any, ctrl: Any, base: Any, cases: list[Any]) -> Comp
     positive float, so the settings stay valid), so it takes the same steps up to the
     stop and goes on with the same law to the end of the horizon.
     """
-    from ..controller import gflqr_steps, static_q_steps
-    from ..rollout import simulate
+    from ..loop import ClosedLoop
 
     start, target = (np.radians(v) for v in COMPARISON_CASE)
     case = next(c for c in cases if np.allclose(c.start, start) and np.allclose(c.target, target))
     ones = system.dyn.nominal_params
-    sim = system.cfg.sim
-    past_stop = replace(sim, tol=math.ulp(0.0))
-    g_steps = gflqr_steps(system, ctrl.shape)
-    q_steps = static_q_steps(system)
     q = 10.0 ** base.log10_q[case.index]
+    laws = ((ClosedLoop.gflqr(system, ctrl.shape), ctrl.vector), (ClosedLoop.static_q(system), q))
     runs = [
-        simulate(steps, case.x0, case.xstar, c, ones, s, system.tau_max)
-        for s in (sim, past_stop)
-        for steps, c in ((g_steps, ctrl.vector), (q_steps, q))
+        loop.simulate(case.x0, case.xstar, c, ones)
+        for loop, c in (*laws, *((lp.with_sim(tol=math.ulp(0.0)), c) for lp, c in laws))
     ]
     return Comparison(case, runs[0], runs[1], runs[2], runs[3])
 

@@ -43,16 +43,13 @@ _MD_KEYS = [c.name for c in PER_CASE_COLUMNS if c.name != "settled_gflqr"]
 def per_case_table(system: Any, ctrl: Any, base: Any = None) -> tuple[list[dict[str, Any]], Any]:
     """J, J/J_LQR*, Ts and IACs of both controllers on every training case."""
     from ..baseline import compute_baseline
-    from ..controller import gflqr_steps
-    from ..engine import Engine
+    from ..loop import ClosedLoop
     from ..scenarios import case_arrays, training_cases
 
     cases = training_cases(system.cfg.cases)
     base = base if base is not None else compute_baseline(system, cases)
     x0, xs = case_arrays(cases)
-    g = Engine(gflqr_steps(system, ctrl.shape), system.cfg.sim, system.tau_max).run(
-        x0, xs, ctrl.vector, np.ones(4)
-    )
+    g = ClosedLoop.gflqr(system, ctrl.shape).engine().run(x0, xs, ctrl.vector, np.ones(4))
     rows = []
     for i, c in enumerate(cases):
         rows.append(

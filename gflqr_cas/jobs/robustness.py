@@ -106,8 +106,7 @@ def run_robustness(
 ) -> dict[str, Any]:
     """Run or resume a study in ``out_dir`` (locked meanwhile); returns its statistics."""
     from ..baseline import compute_baseline, static_lqr_engine
-    from ..controller import gflqr_steps
-    from ..engine import Engine
+    from ..loop import ClosedLoop
     from ..robustness import format_statistics, run_study, statistics
     from ..scenarios import training_cases
 
@@ -140,7 +139,7 @@ def run_robustness(
         cases = training_cases(system.cfg.cases)
         base = compute_baseline(system, cases)
         t0 = time.monotonic()
-        g_eng = Engine(gflqr_steps(system, ctrl.shape), system.cfg.sim, system.tau_max)
+        g_eng = ClosedLoop.gflqr(system, ctrl.shape).engine()
         l_eng = static_lqr_engine(system)
         table = run_study(
             cases,

@@ -54,8 +54,8 @@ def simulate(
     plot_path = figure_path(plot, "--plot") if plot else None
     cfg = model_config(config_path, urdf, gravity, tau_max)
 
-    from ..controller import lqr_gain, parse_q, static_gain_steps
-    from ..rollout import simulate as run
+    from ..controller import lqr_gain, parse_q
+    from ..loop import ClosedLoop
 
     system = build(cfg)
     qv = parse_q(list(q), 2 * system.n)
@@ -63,16 +63,7 @@ def simulate(
     x0 = np.r_[check_angles(system, start_deg, "--start"), zeros]
     xstar = np.r_[check_angles(system, target_deg, "--target"), zeros]
     K = lqr_gain(system, xstar, qv)
-    steps = static_gain_steps(system)
-    result = run(
-        steps,
-        x0,
-        xstar,
-        K.ravel(order="F"),
-        system.dyn.nominal_params,
-        cfg.sim,
-        system.tau_max,
-    )
+    result = ClosedLoop.static_gain(system).simulate(x0, xstar, K.ravel(order="F"))
     if plot_path is not None:
         from ..plots import plot_trajectories
 
