@@ -18,6 +18,7 @@ from typing import Any
 
 import tomllib
 
+from .care import WARM_ITERATIONS
 from .errors import ConfigError
 
 
@@ -36,18 +37,41 @@ class PlantConfig:
     saturate: bool = True
 
 
+#: How a run may be judged settled (docs/conventions.md §2 and §9).
+SETTLING_RULES = ("first", "hold")
+
+
 @dataclass(frozen=True)
 class SimConfig:
-    """Closed-loop simulation (SPEC §2): RK4 step, horizon, settling tolerance."""
+    """Closed-loop simulation (docs/conventions.md §2, §9).
+
+    ``dt``, ``t_max`` and ``tol`` are the paper's RK4 step, horizon and settling band.
+    The deployment settings default to the paper: ``delay_steps`` samples of
+    computation delay between a measurement and the torque it yields (over the first
+    ``delay_steps`` intervals ``initial_torque`` is applied, empty = zero);
+    ``settling`` ``"first"`` stops at the first sample inside the band, ``"hold"``
+    also needs the next ``ceil(hold_time / dt)`` samples inside it.
+    """
 
     dt: float = 0.0167
     t_max: float = 10.0
     tol: float = 0.02
+    delay_steps: int = 0
+    settling: str = "first"
+    hold_time: float = 2.0
+    initial_torque: tuple[float, ...] = ()
 
     @property
     def max_steps(self) -> int:
         """Steps needed to cover ``t_max`` (599 for the defaults)."""
         return math.ceil(self.t_max / self.dt - 1e-9)
+
+    @property
+    def hold_steps(self) -> int:
+        """Samples after the entry that must stay in the band: 0 under ``"first"``."""
+        if self.settling == "first":
+            return 0
+        return math.ceil(self.hold_time / self.dt - 1e-9)
 
 
 @dataclass(frozen=True)
@@ -59,9 +83,9 @@ class LqrConfig:
     q_log10_min: float = -2.0
     q_log10_max: float = 6.0
     care_tol: float = 1e-8  # largest accepted relative Riccati residual
-    # Newton-Kleinman steps of the warm-started solve; a step whose residual still
-    # exceeds care_tol is redone with the cold solve.
-    warm_iterations: int = 6
+    # Newton-Kleinman steps of the warm-started solve (the value and why: care.py's
+    # WARM_ITERATIONS); a step whose residual still exceeds care_tol is redone cold.
+    warm_iterations: int = WARM_ITERATIONS
 
 
 @dataclass(frozen=True)
@@ -96,13 +120,31 @@ class Config:
     lqr: LqrConfig = field(default_factory=LqrConfig)
     cases: CasesConfig = field(default_factory=CasesConfig)
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict (JSON/TOML friendly)."""
-        return dataclasses.asdict(self)
+    def to_dict(self, *, compact: bool = False) -> dict[str, Any]:
+        """Plain dict (JSON/TOML friendly).
+
+        With ``compact``, settings added after the first release (:data:`_ADDED_LATER`)
+        are left out while at their defaults: what :meth:`digest` hashes, and what a
+        report of a paper-convention run shows.
+        """
+        data = dataclasses.asdict(self)
+        if compact:
+            for section, names in _ADDED_LATER.items():
+                default = _SECTIONS[section]()
+                for name in names:
+                    if getattr(getattr(self, section), name) == getattr(default, name):
+                        del data[section][name]
+        return data
 
     def digest(self, *parts: str) -> str:
-        """A stable hash of this config (and extra strings), for cache keys."""
-        blob = json.dumps(self.to_dict(), sort_keys=True) + "|".join(parts)
+        """A stable hash of this config (and extra strings), for cache keys.
+
+        Settings added after the first release (:data:`_ADDED_LATER`) enter the hash
+        only when they differ from their defaults, so every key computed before they
+        existed (the shipped baseline's, users' caches) still names the same result.
+        """
+        data = self.to_dict(compact=True)
+        blob = json.dumps(data, sort_keys=True) + "|".join(parts)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -111,6 +153,11 @@ _SECTIONS: dict[str, type] = {
     "sim": SimConfig,
     "lqr": LqrConfig,
     "cases": CasesConfig,
+}
+
+#: Settings that :meth:`Config.digest` hashes only when not at their defaults.
+_ADDED_LATER: dict[str, tuple[str, ...]] = {
+    "sim": ("delay_steps", "settling", "hold_time", "initial_torque"),
 }
 
 
@@ -172,9 +219,7 @@ def load_config(path: str | Path | None) -> Config:
 
 def validate(cfg: Config) -> None:
     """Check ranges that would otherwise fail deep inside the numerics."""
-    s = cfg.sim
-    if not (s.dt > 0 and s.t_max > 0 and s.tol > 0):
-        raise ConfigError(f"[sim] dt, t_max and tol must be positive, got {s}")
+    validate_sim(cfg.sim)
     if cfg.lqr.r <= 0:
         raise ConfigError(f"[lqr] r must be positive, got {cfg.lqr.r}")
     if cfg.lqr.linearize not in ("target", "state"):
@@ -185,3 +230,32 @@ def validate(cfg: Config) -> None:
         raise ConfigError("[lqr] q_log10_min must be below q_log10_max")
     if len(cfg.plant.gravity) != 3:
         raise ConfigError(f"[plant] gravity must have 3 components, got {cfg.plant.gravity}")
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def validate_sim(s: SimConfig) -> None:
+    """Check the ``[sim]`` settings (also run by :class:`gflqr_cas.loop.ClosedLoop`).
+
+    Raises
+    ------
+    ConfigError
+        Naming the offending key.
+    """
+    if not (s.dt > 0 and s.t_max > 0 and s.tol > 0):
+        raise ConfigError(f"[sim] dt, t_max and tol must be positive, got {s}")
+    if isinstance(s.delay_steps, bool) or not isinstance(s.delay_steps, int) or s.delay_steps < 0:
+        raise ConfigError(f"[sim] delay_steps must be an integer >= 0, got {s.delay_steps!r}")
+    if s.settling not in SETTLING_RULES:
+        raise ConfigError(
+            f"[sim] settling must be one of {', '.join(map(repr, SETTLING_RULES))}, "
+            f"got {s.settling!r}"
+        )
+    if not (_number(s.hold_time) and s.hold_time >= 0):
+        raise ConfigError(f"[sim] hold_time must be a finite number >= 0, got {s.hold_time!r}")
+    if not isinstance(s.initial_torque, tuple) or not all(map(_number, s.initial_torque)):
+        raise ConfigError(
+            f"[sim] initial_torque must be a list of finite numbers, got {s.initial_torque!r}"
+        )

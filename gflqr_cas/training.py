@@ -44,11 +44,11 @@ import numpy as np
 from deap import base, creator, tools
 
 from .baseline import Baseline
-from .controller import gflqr_steps
 from .dynamics import System
-from .engine import BatchResult, Engine
-from .fuzzy import TreeShape, decode
-from .genome import Genome, check_symmetry
+from .engine import Engine
+from .fuzzy import TreeShape
+from .genome import Genome, check_symmetry, decode, gene_cardinality
+from .loop import BatchResult, ClosedLoop
 from .scenarios import Case, case_arrays
 
 if not hasattr(creator, "GflqrFitness"):
@@ -82,17 +82,7 @@ class GASettings:
             raise ValueError(f"pop_size must be at least 4, got {self.pop_size}")
 
 
-PRESETS: dict[str, GASettings] = {
-    # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
-    # baseline for the paper's arm ships with the package), and below 1 (better than
-    # per-case optimal static LQR on average). It searches mirror-symmetric trees:
-    # with few generations the full 222-gene search is a lottery (1.08 and 0.91 after
-    # 250 generations for seeds 0 and 1), the 116-gene odd-symmetric one less so; 250
-    # generations still gave 0.90, 0.91 and 0.997, hence 800 (see docs/design.md).
-    "quick": GASettings(pop_size=24, islands=4, generations=800, symmetry="odd"),
-    # The paper's run: 112 chromosomes, 4 populations, 1,500 generations, full tree.
-    "paper": GASettings(pop_size=112, islands=4, generations=1500),
-}
+# The presets (sizes per named run) are data in gflqr_cas/jobs/presets.py.
 
 
 @dataclass
@@ -143,7 +133,7 @@ class Evaluator:
         chunk: int = 1024,
     ) -> None:
         self.shape = shape
-        self.engine = engine or Engine(gflqr_steps(system, shape), system.cfg.sim, system.tau_max)
+        self.engine = engine or ClosedLoop.gflqr(system, shape).engine()
         self.x0, self.xs = case_arrays(cases)
         self.ref = np.asarray(baseline.cost, dtype=float)
         if self.ref.shape != (len(cases),):
@@ -533,9 +523,10 @@ def seed_chromosomes(shape: TreeShape, baseline: Baseline, count: int) -> np.nda
     a quantile of the per-case optimal ``log10 q``; the GA then learns where to depart
     from constant weights. Bids start at zero.
     """
-    from .fuzzy import TreeParams, encode
+    from .fuzzy import TreeParams
+    from .genome import bid_level_values, bound_values, encode, q_level_values
 
-    grid = shape.bound_values
+    grid = bound_values(shape)
     out = []
     quantiles = np.linspace(0.2, 0.8, max(count, 1))
     for qt in quantiles[:count]:
@@ -544,8 +535,8 @@ def seed_chromosomes(shape: TreeShape, baseline: Baseline, count: int) -> np.nda
         hi = np.clip(centre + 1.0, shape.log10_min, shape.log10_max)
         lo_g = grid[np.abs(grid[:, None] - lo[None, :]).argmin(axis=0)]
         hi_g = grid[np.abs(grid[:, None] - hi[None, :]).argmin(axis=0)]
-        bid_levels = shape.bid_level_values
-        q_levels = shape.q_level_values
+        bid_levels = bid_level_values(shape)
+        q_levels = q_level_values(shape)
         params = TreeParams(
             bid_consequents=np.full(
                 (shape.n_joints, shape.bid_rules), bid_levels[len(bid_levels) // 2]
@@ -649,7 +640,7 @@ def local_search(
     after each sweep.
     """
     rng = np.random.default_rng(seed)
-    card = shape.gene_cardinality
+    card = gene_cardinality(shape)
     bound_start = shape.param_slices["bounds"].start
     best = np.array(genes, dtype=np.int64).copy()
     best_score = float(evaluate(best[None, :])[0])

@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import csv
 import struct
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from helpers import fixed_genes
 
 from gflqr_cas import plots
-from gflqr_cas.fuzzy import TreeShape, decode, tree_outputs_numpy
-from gflqr_cas.rollout import RolloutResult, Status
+from gflqr_cas.fuzzy import TreeShape, membership_numpy, tree_outputs_numpy, tsk2_numpy
+from gflqr_cas.genome import decode
+from gflqr_cas.loop import RolloutResult, Status
 
 SHAPE = TreeShape()
 
@@ -103,7 +106,7 @@ def test_q_surfaces_are_the_trees_log10_q(rng: np.random.Generator) -> None:
     edot = rng.uniform(-4, 4, (200, 2))
     bids, _s, q = tree_outputs_numpy(SHAPE, params, e, edot)
     for j in range(4):
-        got = plots._tsk_grid(bids[:, 0], bids[:, 1], params.q_consequents[j], SHAPE.q_mfs)
+        got = tsk2_numpy(bids[:, 0], bids[:, 1], SHAPE.q_mfs, params.q_consequents[j])
         lo, hi = params.log10_bounds[j]
         np.testing.assert_allclose(lo + (hi - lo) * got, np.log10(q[:, j]), atol=1e-12)
     # Grid corners are rule centres: the surface there is the rule's consequent.
@@ -111,6 +114,26 @@ def test_q_surfaces_are_the_trees_log10_q(rng: np.random.Generator) -> None:
     lo, hi = params.log10_bounds[1]
     c = params.q_consequents[1].reshape(7, 7)  # c[i, j]: bid1 MF i, bid2 MF j
     np.testing.assert_allclose(z, (lo + (hi - lo) * c).T, atol=1e-12)  # z[iy, ix]
+
+
+def test_surface_grid_is_the_numpy_tsk() -> None:
+    """Every surface is the numpy TSK on the grid, and that equals a rule-grid contraction."""
+    params = decode(SHAPE, fixed_genes(SHAPE))
+    systems = [
+        (f"bid{i + 1}", params.bid_consequents[i], SHAPE.bid_mfs, 0.0, 1.0) for i in range(2)
+    ]
+    for j in range(4):
+        lo, hi = params.log10_bounds[j]
+        systems.append((f"q{j + 1}", params.q_consequents[j], SHAPE.q_mfs, lo, hi - lo))
+    for name, c, n, offset, scale in systems:
+        x, y, z = plots.fis_surface(SHAPE, params, name, points=33)
+        xx, yy = np.meshgrid(x, y)
+        np.testing.assert_array_equal(z, offset + scale * tsk2_numpy(xx, yy, n, c))
+        # Independent form: mu1ᵀ C mu2 with C[i, j] the consequent of rule i*n + j.
+        ref = np.einsum(
+            "...i,ij,...j->...", membership_numpy(xx, n), c.reshape(n, n), membership_numpy(yy, n)
+        )
+        np.testing.assert_allclose(z, offset + scale * ref, rtol=0, atol=1e-12)
 
 
 def test_fis_surface_refuses_unknown_systems() -> None:
@@ -271,3 +294,151 @@ def test_plot_robustness_from_plain_arrays(tmp_path: Path, rng: np.random.Genera
         plots.plot_robustness(
             {"a": {"Ts": np.ones(3)}, "b": {"Ts": np.ones(4)}}, tmp_path / "x.png"
         )
+
+
+# ---------------------------------------------------------------------------
+# What the changed figures draw (the figure is caught before it is closed)
+# ---------------------------------------------------------------------------
+
+
+@pytest.fixture
+def caught(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Any]]:
+    """The figures the plot functions save, left open for inspection."""
+    figs: list[Any] = []
+    real = plots._save
+
+    def keep(fig: Any, path: str | Path, dpi: int = 120) -> Path:
+        figs.append(fig)
+        out = Path(path)
+        fig.savefig(out, dpi=40)
+        return out
+
+    monkeypatch.setattr(plots, "_save", keep)
+    yield figs
+    monkeypatch.setattr(plots, "_save", real)
+    for fig in figs:
+        plots.plt.close(fig)
+
+
+def test_history_islands_over_the_best_gap_and_means_apart(
+    tmp_path: Path, caught: list[Any]
+) -> None:
+    cols = _history(generations=200)
+    cols["island2_best"] = cols["best"].copy()  # an island that holds the overall best
+    plots.plot_training_history(cols, tmp_path / "h.png", reference="a test baseline")
+    fig = caught[0]
+    top, gap, means = fig.axes[:3]
+    labels = [line.get_label() for line in top.get_lines()]
+    # The overall best is drawn first, so every island line lies on top of it.
+    assert labels[0].startswith("overall best")
+    assert [lab for lab in labels if lab.startswith("island")] == [
+        f"island {k} best" for k in range(4)
+    ]
+    # The gap panel: island 2 sits at the floor, the others at their true distance.
+    gaps = {line.get_label(): line.get_ydata() for line in gap.get_lines()}
+    np.testing.assert_array_equal(gaps["island 2"], plots.GAP_FLOOR)
+    np.testing.assert_allclose(
+        gaps["island 0"], np.maximum(cols["island0_best"] - cols["best"], plots.GAP_FLOOR)
+    )
+    assert gap.get_yscale() == "log"
+    # Means only in their own panel, as a band over the islands plus the overall mean.
+    assert not any("mean" in lab for lab in labels)
+    assert len(means.collections) == 1
+    lo, hi = means.collections[0].get_paths()[0].get_extents().intervaly
+    island_means = np.vstack([cols[f"island{k}_mean"] for k in range(4)])
+    assert lo == pytest.approx(island_means.min()) and hi == pytest.approx(island_means.max())
+    # The first generations are cut off the best panel, and the title says so.
+    assert top.get_ylim()[1] < cols["island3_best"][0]
+    assert "axis cut" in top.get_title(loc="left")
+    assert "a test baseline" in fig.texts[0].get_text()
+
+
+def test_comparison_draws_the_full_horizon_and_marks_the_stop(
+    tmp_path: Path, rng: np.random.Generator, caught: list[Any]
+) -> None:
+    xstar = np.radians([90.0, 45.0, 0.0, 0.0])
+    g_stop, l_stop = _run(rng, 50), _run(rng, 70)
+    g_full, l_full = _run(rng, 599, Status.TIMEOUT), _run(rng, 599, Status.TIMEOUT)
+    plots.plot_comparison(
+        g_stop, l_stop, xstar, 0.0167, tmp_path / "c.png", full=(g_full, l_full), tol=0.02
+    )
+    ax = caught[0].axes[0]
+    curves = [line for line in ax.get_lines() if len(line.get_xdata()) > 2]
+    assert len(curves) == 2
+    for line in curves:  # the whole horizon, not the stop-rule run
+        assert line.get_xdata()[-1] == pytest.approx(599 * 0.0167)
+    # A vertical line at each settling time, and the labels are the stop-rule runs'.
+    verticals = {
+        round(float(line.get_xdata()[0]), 6)
+        for line in ax.get_lines()
+        if len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1]
+    }
+    assert {round(g_stop.ts, 6), round(l_stop.ts, 6)} <= verticals
+    assert curves[0].get_label().startswith(f"GF-LQR: Ts = {g_stop.ts:.3g} s")
+    # Linear up to the break, compressed after: 2 s of transient and 8 s of rest.
+    forward = ax.xaxis.get_transform().transform  # the axis scale's forward map
+    t_break = max(1.0, np.ceil(2.0 * l_stop.ts))
+    assert forward(np.array([0.5]))[0] == pytest.approx(0.5)
+    span_rest = forward(np.array([599 * 0.0167]))[0] - t_break
+    assert span_rest == pytest.approx(0.3 / 0.7 * t_break)
+
+
+def test_comparison_without_full_runs_keeps_the_stop_rule_trajectories(
+    tmp_path: Path, rng: np.random.Generator, caught: list[Any]
+) -> None:
+    xstar = np.radians([90.0, 45.0, 0.0, 0.0])
+    plots.plot_comparison(_run(rng, 50), _run(rng, 70), xstar, 0.0167, tmp_path / "c.png")
+    ax = caught[0].axes[0]
+    ends = sorted(line.get_xdata()[-1] for line in ax.get_lines() if len(line.get_xdata()) > 2)
+    assert ends == pytest.approx([50 * 0.0167, 70 * 0.0167])
+    assert ax.get_xscale() == "linear"
+
+
+def test_robustness_axes_end_at_the_quantile_and_count_the_cut(
+    tmp_path: Path, rng: np.random.Generator, caught: list[Any]
+) -> None:
+    table = _study_table(rng)
+    g_ts = (table["controller"] == 0) & (table["case"] == 0)
+    table["Ts"][np.flatnonzero(g_ts)[:3]] = 9.9  # a long tail of three runs
+    plots.plot_robustness(table, tmp_path / "r.png")
+    ts_ax = caught[0].axes[0]
+    metrics, _rates, _n, _both = plots._robust_groups(table)
+    allv = np.concatenate([m["Ts"] for m in metrics.values()])
+    edge = float(np.quantile(allv, plots.CLIP_QUANTILE))
+    assert ts_ax.get_xlim()[1] < 9.0
+    assert ts_ax.get_xlim()[1] == pytest.approx(edge, rel=0.06)  # matplotlib's margin
+    notes = [t.get_text() for t in ts_ax.texts]
+    cut = int(np.sum(allv > edge))
+    head = f"{cut} of {allv.size} values (both controllers)\nabove"
+    assert any(n.startswith(head) for n in notes)
+    # The paper's rates: in the tick labels, never as text on the bars.
+    bar_ax = caught[0].axes[5]
+    ticks = [t.get_text() for t in bar_ax.get_xticklabels()]
+    assert ticks == ["GF-LQR\n(paper 100.0 %)", "optimal LQR\n(paper 89.8 %)"]
+    assert not any("paper" in t.get_text() for t in bar_ax.texts)
+
+
+def test_comparison_runs_go_on_past_the_stop_with_the_same_steps() -> None:
+    from gflqr_cas.baseline import compute_baseline
+    from gflqr_cas.jobs.common import controller_and_system
+    from gflqr_cas.jobs.figures import comparison_runs
+    from gflqr_cas.scenarios import training_cases
+
+    root = Path(__file__).resolve().parents[1]
+    ctrl, system = controller_and_system(root / "models" / "gflqr_planar2dof.json")
+    cases = training_cases(system.cfg.cases)
+    cmp = comparison_runs(system, ctrl, compute_baseline(system, cases), cases)
+    sim = system.cfg.sim
+    assert np.degrees(cmp.case.start).tolist() == [180.0, 0.0]
+    assert np.degrees(cmp.case.target).round(9).tolist() == [90.0, 45.0]
+    for stop, full in ((cmp.gflqr, cmp.gflqr_full), (cmp.lqr, cmp.lqr_full)):
+        assert stop.success and stop.steps < sim.max_steps
+        assert stop.states is not None and full.states is not None
+        assert full.torques is not None and stop.torques is not None
+        # Past the stop: the whole horizon, and bit for bit the same run up to the stop.
+        assert full.steps == sim.max_steps
+        np.testing.assert_array_equal(full.states[: stop.steps + 1], stop.states)
+        np.testing.assert_array_equal(full.torques[: stop.steps], stop.torques)
+        # The stop rule fired where the error first met the tolerance.
+        err = np.max(np.abs(full.states - cmp.case.xstar), axis=1)
+        assert int(np.argmax(err <= sim.tol)) == stop.steps
