@@ -14,7 +14,8 @@ from scipy.signal import cont2discrete
 from gflqr_cas.artifacts import load_controller, make_controller, save_controller
 from gflqr_cas.dynamics import System
 from gflqr_cas.errors import ArtifactError
-from gflqr_cas.fuzzy import encode, tree_outputs_numpy
+from gflqr_cas.fuzzy import tree_outputs_numpy
+from gflqr_cas.genome import encode
 from gflqr_cas.verify import PRESETS, falsify, linear, replay_case, verify_job
 from gflqr_cas.verify.certificate import atomic_write
 
@@ -169,17 +170,24 @@ def test_replay_reproduces_the_recorded_cost(problem: falsify.Problem, tmp_path:
         replay_case(path)
 
 
-def test_atomic_write_refuses_a_symlink(tmp_path: Path) -> None:
-    target = tmp_path / "real.json"
+def test_outputs_refuse_symlinks(tmp_path: Path) -> None:
+    """Neither a symlinked output directory nor a symlinked file in it is written through."""
+    from gflqr_cas.verify.certificate import check_out_dir
+
+    real = tmp_path / "real"
+    real.mkdir()
+    (tmp_path / "link").symlink_to(real)
+    with pytest.raises(ArtifactError, match="symlinked directory"):
+        check_out_dir(tmp_path / "link")
+    target = tmp_path / "victim.json"
     target.write_text("x")
-    link = tmp_path / "cert.json"
-    link.symlink_to(target)
-    with pytest.raises(ArtifactError, match="symlink"):
-        atomic_write(link, "y")
+    (real / "certificate.json").symlink_to(target)
+    with pytest.raises(ArtifactError, match="symbolic link"):
+        atomic_write(real / "certificate.json", "y")
     assert target.read_text() == "x"
-    atomic_write(tmp_path / "new.json", "z")
-    assert (tmp_path / "new.json").read_text() == "z"
-    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    atomic_write(real / "new.json", "z")
+    assert (real / "new.json").read_text() == "z"
+    assert not [p for p in real.iterdir() if p.name.endswith(".tmp")]
 
 
 def test_roa_starts_lie_on_the_level_set() -> None:
@@ -196,3 +204,19 @@ def test_roa_starts_lie_on_the_level_set() -> None:
     v = np.einsum("bi,ij,bj->b", d, P, d)
     np.testing.assert_allclose(v[:12], 2.5, rtol=1e-12)
     np.testing.assert_allclose(v[12:], 2.5 * 0.25, rtol=1e-12)
+
+
+def test_delay_loop_matrix_is_the_delayed_recursion() -> None:
+    """Two samples of delay: the augmented matrix reproduces x_{k+1} = Ad x_k + Bd u_{k-2}."""
+    rng = np.random.default_rng(4)
+    Ad, Bd, K = rng.normal(size=(4, 4)), rng.normal(size=(4, 2)), rng.normal(size=(2, 4))
+    M = linear.loop_matrix(Ad, Bd, K, 2)
+    xs = [rng.normal(size=4)]
+    us = [np.zeros(2), np.zeros(2)]  # u_{-1}, u_{-2}: zero before the first sample
+    z = np.concatenate([xs[0], us[0], us[1]])
+    for _ in range(5):
+        u = -K @ xs[-1]
+        xs.append(Ad @ xs[-1] + Bd @ us[-2])
+        us.append(u)
+        z = M @ z
+        np.testing.assert_allclose(z[:4], xs[-1], rtol=1e-12, atol=1e-12)

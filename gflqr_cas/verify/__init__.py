@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
+from ..jobs.common import controller_and_system
 from ..scenarios import training_cases
-from ..workflows import controller_and_system
 from . import certificate, falsify, linear, roa
 from .falsify import FalsifierSettings, replay_case
 from .linear import Progress
@@ -112,7 +112,7 @@ def verify_job(
         settings, preset_name = preset, "custom"
     out = certificate.check_out_dir(Path(out_dir))
     ctrl, system = controller_and_system(controller_path)
-    delay_deployed = int(getattr(system.cfg.sim, "delay_steps", 0))
+    delay_deployed = int(system.cfg.sim.delay_steps)
     if np.any(system.arm.gravity != 0):
         raise ConfigError(
             "verify needs targets that are equilibria at zero torque (no gravity); "
@@ -124,7 +124,8 @@ def verify_job(
     # -- 1. local stability ------------------------------------------------------
     train, grid = _targets(system.cfg, settings)
     plants = linear.vertex_plants(system.n, settings.spread)
-    loops = linear.build_loops(system, np.vstack([train, grid]), plants, delays=(0, 1))
+    delays = tuple(sorted({0, 1, delay_deployed}))
+    loops = linear.build_loops(system, np.vstack([train, grid]), plants, delays=delays)
     local = linear.local_stability(system, ctrl.shape, ctrl.params, loops)
     if progress:
         progress("local stability", 1, 1)
@@ -138,7 +139,7 @@ def verify_job(
         }
         holds = bool(rho.max() < 1.0)
         enforced = d == delay_deployed
-        key = "local" if d == 0 else "local_delay"
+        key = "local" if d == 0 else f"local_delay{d}"
         checks[key] = {
             "title": f"local stability, delay {d}",
             "status": "holds" if holds else "fails",
@@ -314,7 +315,15 @@ def verify_job(
             f"{c['target_deg']} deg, plant {c['plant']}"
         )
 
-    passed = all(chk["status"] != "fails" for chk in checks.values() if chk["enforced"])
+    worst_res = max(local.care_residual, bid.care_residual)
+    if worst_res > system.cfg.lqr.care_tol:
+        failures.append(
+            f"Riccati solves of the linear checks are inaccurate (relative residual "
+            f"{worst_res:.3g} > care_tol {system.cfg.lqr.care_tol:g}); margins are not reliable"
+        )
+    passed = not (worst_res > system.cfg.lqr.care_tol) and all(
+        chk["status"] != "fails" for chk in checks.values() if chk["enforced"]
+    )
     cert = {
         "schema": certificate.CERT_SCHEMA,
         "schema_version": 1,

@@ -2,46 +2,23 @@
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import ArtifactError
+from ..files import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 CERT_SCHEMA = "gflqr-cas/verify-certificate"
 
 
 def atomic_write(path: Path, data: bytes | str) -> Path:
-    """Write ``data`` to ``path`` through a temporary file created exclusively beside it.
-
-    The target must not be a symlink or a non-regular file; the temporary name is
-    created with ``O_EXCL`` (``tempfile.mkstemp``) in the same directory, fsynced and
-    renamed over the target, so a reader never sees half a file.
-    """
-    path = Path(path)
-    if path.is_symlink():
-        raise ArtifactError(f"refusing to write through the symlink '{path}'")
-    if path.exists() and not path.is_file():
-        raise ArtifactError(f"'{path}' exists and is not a regular file")
-    raw = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; a certificate is for sharing
-        with os.fdopen(fd, "wb") as f:
-            f.write(raw)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Write ``data`` to ``path`` atomically (:mod:`gflqr_cas.files`: a temporary file
+    created exclusively beside it, renamed over it; a symlink target is refused)."""
+    if isinstance(data, str):
+        return atomic_write_text(path, data)
+    return atomic_write_bytes(path, data)
 
 
 def check_out_dir(out_dir: Path) -> Path:
@@ -60,7 +37,16 @@ def _fmt(v: Any) -> str:
         return f"{v:.4g}"
     if isinstance(v, list):
         return "(" + ", ".join(_fmt(x) for x in v) + ")"
+    if isinstance(v, dict):
+        return "{" + "; ".join(f"{k}: {_fmt(x)}" for k, x in v.items()) + "}"
     return str(v)
+
+
+def _rows_table(rows: list[dict[str, Any]]) -> list[str]:
+    keys = list(rows[0])
+    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    out += ["| " + " | ".join(_fmt(r[k]) for k in keys) + " |" for r in rows]
+    return [*out, ""]
 
 
 def markdown(cert: dict[str, Any]) -> str:
@@ -90,9 +76,15 @@ def markdown(cert: dict[str, Any]) -> str:
     for chk in c.values():
         lines += [f"## {chk['title']}", "", f"*Proves:* {chk['proves']}", ""]
         lines += [f"*Does not prove:* {chk['does_not_prove']}", ""]
+        tables = []
         for k, v in chk.get("summary", {}).items():
+            if isinstance(v, list) and v and all(isinstance(x, dict) for x in v) and len(v) > 5:
+                tables.append((k, v))
+                continue
             lines.append(f"- {k}: {_fmt(v)}")
         lines.append("")
+        for k, v in tables:
+            lines += [f"{k}:", "", *_rows_table(v)]
     lines += ["Figures: `margin_bids.png` (bid square), `margin_targets.png` (targets).", ""]
     return "\n".join(lines)
 
@@ -143,6 +135,7 @@ def figures(out: Path, bid: Any, local: Any, grid_shape: tuple[int, int] | None)
             a.set_ylabel("θ2* (deg)")
             a.set_title(f"local loop, delay {local.loops.delays[d]}: max radius over plants")
             fig.colorbar(im, ax=a)
+        fig.tight_layout()
         made.append(atomic_write(out / "margin_targets.png", _png(fig)))
         plt.close(fig)
     return made
@@ -151,6 +144,6 @@ def figures(out: Path, bid: Any, local: Any, grid_shape: tuple[int, int] | None)
 def write_certificate(out: Path, cert: dict[str, Any]) -> list[Path]:
     """``certificate.json`` and ``certificate.md``."""
     return [
-        atomic_write(out / "certificate.json", json.dumps(cert, indent=1) + "\n"),
+        atomic_write_json(out / "certificate.json", cert),
         atomic_write(out / "certificate.md", markdown(cert)),
     ]

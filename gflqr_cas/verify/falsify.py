@@ -1,8 +1,8 @@
 """Falsifier: CMA-ES against random sampling for the worst cost ratio, with replayable cases.
 
-A candidate is a start at rest, a target at rest (both in the joint box) and plant
-scale factors within ``±spread``; deployment settings are recorded with it (only the
-paper's settings are supported by today's engine, see :func:`loop_engines`). Its
+A candidate is a start at rest, a target at rest (both in the joint box), plant
+scale factors within ``±spread`` and, when several are given, one of a set of
+deployment settings (delay, hold rule; :func:`loop_engines`). Its
 score is ``J_GF / J_LQR``: the GF-LQR cost over the cost of the best of the reference
 static-LQR weights (by default the 88 per-case optima of the baseline table) on the
 same start, target and plant. A GF-LQR run that does not settle is a *failure* and is
@@ -15,17 +15,19 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..artifacts import TrainedController, load_controller
-from ..baseline import compute_baseline, static_lqr_engine
+from ..baseline import compute_baseline
+from ..config import SimConfig, validate_sim
 from ..dynamics import System, build_system
 from ..engine import Engine
 from ..errors import ArtifactError, ConfigError
+from ..loop import ClosedLoop, Status
 from ..scenarios import training_cases
 from .linear import Progress
 from .roa import gflqr_engine
@@ -46,24 +48,32 @@ class FalsifierSettings:
     theta1_deg: tuple[float, float] = (0.0, 180.0)
     theta2_deg: tuple[float, float] = (-180.0, 180.0)
     min_move_deg: float = 15.0
-    deployment: dict[str, Any] = field(default_factory=dict)
+    # Deployment settings searched over (docs/conventions.md §9); ``{}`` is the
+    # controller's own. With more than one, one more search coordinate picks among them.
+    deployments: tuple[dict[str, Any], ...] = ({},)
+
+
+DEPLOYMENT_KEYS = ("delay_steps", "settling", "hold_time")
+
+
+def deployment_sim(system: System, deployment: dict[str, Any]) -> SimConfig:
+    """The controller's ``[sim]`` with deployment settings (docs/conventions.md §9) changed."""
+    unknown = sorted(set(deployment) - set(DEPLOYMENT_KEYS))
+    if unknown:
+        raise ConfigError(
+            f"unknown deployment settings {unknown}; known: {', '.join(DEPLOYMENT_KEYS)}"
+        )
+    sim = replace(system.cfg.sim, **deployment)
+    validate_sim(sim)
+    return sim
 
 
 def loop_engines(
     system: System, ctrl: TrainedController, deployment: dict[str, Any]
 ) -> tuple[Engine, Engine]:
-    """GF-LQR and static-LQR engines for the deployment settings (hook for delay, hold).
-
-    Today's engine runs the paper's loop only; settings it cannot run are refused
-    rather than silently ignored.
-    """
-    unsupported = {k: v for k, v in deployment.items() if v not in (0, None, "first")}
-    if unsupported:
-        raise ConfigError(
-            f"deployment settings {unsupported} are not supported by this engine; "
-            "the falsifier searches the paper's loop only"
-        )
-    return gflqr_engine(system, ctrl), static_lqr_engine(system)
+    """GF-LQR and static-LQR engines under the deployment settings (delay, hold rule)."""
+    sim = deployment_sim(system, deployment)
+    return gflqr_engine(system, ctrl, sim), ClosedLoop.static_q(system, sim).engine()
 
 
 class Problem:
@@ -77,7 +87,8 @@ class Problem:
         reference_q: np.ndarray | None = None,
     ) -> None:
         self.system, self.ctrl, self.settings = system, ctrl, settings
-        self.gf, self.lqr = loop_engines(system, ctrl, settings.deployment)
+        self.deployments = [dict(d) for d in settings.deployments] or [{}]
+        self.engines = [loop_engines(system, ctrl, d) for d in self.deployments]
         if reference_q is None:
             base = compute_baseline(system, training_cases(system.cfg.cases))
             reference_q = 10.0**base.log10_q
@@ -86,11 +97,11 @@ class Problem:
 
     @property
     def dim(self) -> int:
-        """Search dimension: start (n), target (n), plant factors (2n)."""
-        return 4 * self.system.n
+        """Search dimension: start (n), target (n), plant factors (2n), deployment (0 or 1)."""
+        return 4 * self.system.n + (len(self.deployments) > 1)
 
-    def decode(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(x0, xstar, plant)`` rows for points ``z`` of the unit cube."""
+    def decode(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(x0, xstar, plant, deployment index)`` rows for points ``z`` of the unit cube."""
         s = self.settings
         n = self.system.n
         z = np.clip(np.atleast_2d(z), 0.0, 1.0)
@@ -98,34 +109,46 @@ class Problem:
         hi = np.radians([s.theta1_deg[1], s.theta2_deg[1]])
         start = lo + z[:, :n] * (hi - lo)
         target = lo + z[:, n : 2 * n] * (hi - lo)
-        plant = 1.0 - s.spread + 2.0 * s.spread * z[:, 2 * n :]
+        plant = 1.0 - s.spread + 2.0 * s.spread * z[:, 2 * n : 4 * n]
+        nd = len(self.deployments)
+        dep = np.minimum((z[:, 4 * n] * nd).astype(int), nd - 1) if nd > 1 else np.zeros(len(z))
         zeros = np.zeros_like(start)
-        return np.hstack([start, zeros]), np.hstack([target, zeros]), plant
+        return np.hstack([start, zeros]), np.hstack([target, zeros]), plant, dep.astype(int)
 
-    def score(self, x0: np.ndarray, xs: np.ndarray, plant: np.ndarray) -> dict[str, np.ndarray]:
+    def score(
+        self, x0: np.ndarray, xs: np.ndarray, plant: np.ndarray, dep: np.ndarray
+    ) -> dict[str, np.ndarray]:
         """GF-LQR and best-reference costs, ratio, failure flag and search score per case."""
         N, nr = x0.shape[0], self.reference_q.shape[0]
-        g = self.gf.run(x0, xs, self.ctrl.vector, plant)
-        ref = self.lqr.run(
-            np.repeat(x0, nr, 0),
-            np.repeat(xs, nr, 0),
-            np.tile(self.reference_q, (N, 1)),
-            np.repeat(plant, nr, 0),
-        )
-        jl = ref.cost.reshape(N, nr)
+        j_gf = np.zeros(N)
+        status = np.zeros(N, dtype=np.int8)
+        jl = np.zeros((N, nr))
+        for d in np.unique(dep):
+            rows = np.flatnonzero(dep == d)
+            gf, lqr = self.engines[int(d)]
+            g = gf.run(x0[rows], xs[rows], self.ctrl.vector, plant[rows])
+            ref = lqr.run(
+                np.repeat(x0[rows], nr, 0),
+                np.repeat(xs[rows], nr, 0),
+                np.tile(self.reference_q, (rows.size, 1)),
+                np.repeat(plant[rows], nr, 0),
+            )
+            j_gf[rows], status[rows] = g.cost, g.status
+            jl[rows] = ref.cost.reshape(rows.size, nr)
         best = np.argmin(jl, axis=1)
         j_lqr = jl[np.arange(N), best]
-        ratio = np.where(j_lqr > 0, g.cost / np.where(j_lqr > 0, j_lqr, 1.0), 1.0)
-        failed = ~g.success
+        ratio = np.where(j_lqr > 0, j_gf / np.where(j_lqr > 0, j_lqr, 1.0), 1.0)
+        failed = status != Status.SETTLED
         move = np.degrees(np.max(np.abs(xs[:, : self.system.n] - x0[:, : self.system.n]), axis=1))
         value = np.where(move >= self.settings.min_move_deg, ratio + FAILURE_BONUS * failed, 0.0)
         self.evaluations += N
         return {
-            "j_gf": g.cost,
+            "j_gf": j_gf,
             "j_lqr": j_lqr,
             "ratio": ratio,
             "failed": failed,
-            "status": g.status,
+            "status": status,
+            "deployment": dep,
             "ref_index": best,
             "value": value,
         }
@@ -162,8 +185,10 @@ def _case_record(
         "x0": x0[i].tolist(),
         "xstar": xs[i].tolist(),
         "plant": plant[i].tolist(),
-        "deployment": dict(problem.settings.deployment),
-        "sim": asdict(problem.system.cfg.sim),
+        "deployment": problem.deployments[int(sc["deployment"][i])],
+        "sim": asdict(
+            deployment_sim(problem.system, problem.deployments[int(sc["deployment"][i])])
+        ),
         "lqr_q": problem.reference_q[int(sc["ref_index"][i])].tolist(),
         "j_gf": float(sc["j_gf"][i]),
         "j_lqr": float(sc["j_lqr"][i]),
@@ -173,8 +198,8 @@ def _case_record(
 
 
 def _track(problem: Problem, z: np.ndarray, best: dict[str, Any]) -> np.ndarray:
-    x0, xs, plant = problem.decode(z)
-    sc = problem.score(x0, xs, plant)
+    x0, xs, plant, dep = problem.decode(z)
+    sc = problem.score(x0, xs, plant, dep)
     i = int(np.argmax(sc["value"]))
     if sc["value"][i] > best.get("value", -np.inf):
         best["value"] = float(sc["value"][i])

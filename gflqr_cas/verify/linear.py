@@ -125,17 +125,22 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
 
 
 def loop_matrix(Ad: np.ndarray, Bd: np.ndarray, K: np.ndarray, delay: int) -> np.ndarray:
-    """Closed-loop matrix: ``Ad − Bd K`` (no delay) or ``[[Ad, Bd], [−K, 0]]`` (one sample)."""
+    """Closed-loop matrix: ``Ad − Bd K`` without delay; with ``d`` samples of delay the
+    state is ``[δx_k, u_{k−1}, …, u_{k−d}]`` and ``δx_{k+1} = Ad δx_k + Bd u_{k−d}``
+    (``[[Ad, Bd], [−K, 0]]`` for ``d = 1``)."""
     if delay == 0:
         return Ad - Bd @ K
-    if delay != 1:
-        raise ValueError(f"only delays of 0 and 1 samples are supported, got {delay}")
+    if delay < 0:
+        raise ValueError(f"delay must be >= 0 samples, got {delay}")
     n, m = Ad.shape[-1], Bd.shape[-1]
     shape = np.broadcast_shapes(Ad.shape[:-2], Bd.shape[:-2], K.shape[:-2])
-    M = np.zeros((*shape, n + m, n + m))
+    size = n + delay * m
+    M = np.zeros((*shape, size, size))
     M[..., :n, :n] = Ad
-    M[..., :n, n:] = Bd
-    M[..., n:, :n] = -K
+    M[..., :n, n + (delay - 1) * m :] = Bd
+    M[..., n : n + m, :n] = -K
+    for j in range(1, delay):
+        M[..., n + j * m : n + (j + 1) * m, n + (j - 1) * m : n + j * m] = np.eye(m)
     return M
 
 
@@ -341,8 +346,8 @@ class BidSquareResult:
     ``grid_rho[i, j]`` is the largest spectral radius over targets, plants and delays at
     the grid bid pair ``(grid[i], grid[j])`` (a coarse map for the figure);
     ``worst`` names where the overall largest sampled radius is reached;
-    ``proven_area`` is the fraction of the square whose cells are certified for every
-    target and loop; ``unproven`` lists the cells left (bid rectangle, target).
+    ``proven_area`` is a lower bound on the fraction of the square certified for every
+    target and loop at once; ``unproven`` lists the cells left (bid rectangle, target).
     """
 
     grid: np.ndarray
@@ -494,8 +499,9 @@ def certify_loop(
     if delay == 0:
         Lm, Rr = -Bd @ BtR, np.eye(n)
     else:
-        Lm = np.vstack([np.zeros((n, n)), -BtR])
-        Rr = np.hstack([np.eye(n), np.zeros((n, m))])
+        Lm = np.zeros((n + delay * m, n))
+        Lm[n : n + m] = -BtR
+        Rr = np.hstack([np.eye(n), np.zeros((n, delay * m))])
     return small_gain_certified(M, Lm, Rr, D, gamma=1.0 - 1e-6), spectral_radius(M)
 
 
@@ -538,8 +544,9 @@ def bid_square(
     grid (``cells`` a multiple of ``q_mfs − 1``); for each loop, a cell the bound does
     not certify is split in four, up to ``refine_depth`` times. Samples are the grid
     points (every loop) and the centres of the cells met; the largest sampled radius is
-    the reported margin. The unproven area is summed over loops and targets, so
-    ``proven_area`` is a lower bound on the certified fraction of the square.
+    the reported margin. The unproven area is summed over loops and distinct targets
+    (a union bound), so ``proven_area`` is a lower bound on the fraction of the square
+    certified for every target and loop at once.
     """
     step = shape.q_mfs - 1
     if cells % step:
@@ -609,7 +616,7 @@ def bid_square(
                     lo1 = np.concatenate([lo1, lo1 + h, lo1, lo1 + h])
                     lo2 = np.concatenate([lo2, lo2, lo2 + h, lo2 + h])
                     w = np.concatenate([h, h, h, h])
-                unproven_area += float(np.sum(w**2)) / 4.0 * len(group) / loops.xstars.shape[0]
+                unproven_area += float(np.sum(w**2)) / 4.0
                 for a, b, ww in zip(lo1[:3], lo2[:3], w[:3], strict=False):
                     if len(unproven) < 50:
                         unproven.append(

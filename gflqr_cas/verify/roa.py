@@ -20,20 +20,24 @@ from typing import Any
 import numpy as np
 
 from ..artifacts import TrainedController
+from ..config import SimConfig
 from ..dynamics import System
 from ..engine import Engine
+from ..loop import ClosedLoop
 from .linear import Progress, care_batch, linearize_many, zero_error_bids
 
 
-def gflqr_engine(system: System, ctrl: TrainedController, threads: int | None = None) -> Engine:
+def gflqr_engine(
+    system: System,
+    ctrl: TrainedController,
+    sim: SimConfig | None = None,
+    threads: int | None = None,
+) -> Engine:
     """The compiled GF-LQR closed loop (the one place the verifier builds it).
 
-    Today ``Engine(gflqr_steps(...))``; with :mod:`gflqr_cas.loop` this becomes
-    ``ClosedLoop.gflqr(system, ctrl.shape).engine()``.
+    ``sim`` defaults to the system's settings (the controller's own deployment).
     """
-    from ..controller import gflqr_steps
-
-    return Engine(gflqr_steps(system, ctrl.shape), system.cfg.sim, system.tau_max, threads=threads)
+    return ClosedLoop.gflqr(system, ctrl.shape, sim).engine(threads)
 
 
 @dataclass(frozen=True)
