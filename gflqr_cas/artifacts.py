@@ -90,6 +90,11 @@ def _to_json(ctrl: TrainedController) -> dict[str, Any]:
     }
 
 
+def controller_json(ctrl: TrainedController) -> str:
+    """The text of a controller file (what :func:`save_controller` writes), from memory."""
+    return json.dumps(_to_json(ctrl), indent=1) + "\n"
+
+
 def save_controller(ctrl: TrainedController, path: str | Path) -> Path:
     """Write a controller file atomically (a crash never leaves half a file)."""
     out = Path(path)

@@ -42,11 +42,11 @@ class StepFunctions:
     aux_names: tuple[str, ...]
 
 
-def saturate(tau: ca.SX, tau_max: np.ndarray, enabled: bool = True) -> ca.SX:
-    """Clip each torque to ``±τmax`` (actuator saturation, SPEC §1)."""
+def saturate(tau: ca.SX, tau_max: np.ndarray | ca.SX, enabled: bool = True) -> ca.SX:
+    """Clip each torque to ``±τmax`` (actuator saturation, SPEC §1); the limits may be symbols."""
     if not enabled:
         return tau
-    lim = ca.DM(tau_max)
+    lim = tau_max if isinstance(tau_max, ca.SX) else ca.DM(tau_max)
     return ca.fmin(ca.fmax(tau, -lim), lim)
 
 

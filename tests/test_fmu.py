@@ -192,7 +192,7 @@ def test_binary_depends_only_on_libc_libm_and_the_loader(
     path = built.get("gflqr", version)
     md = fmpy.read_model_description(str(path))
     unzip = Path(fmpy.extract(str(path), tmp_path))
-    deps = fmu.library_dependencies(fmu._library(unzip, md))
+    deps = fmu.library_dependencies(fmu.library_path(unzip, md))
     names = {Path(d).name.split(".so")[0] for d in deps}
     assert names <= {"linux-vdso", "libc", "libm", "ld-linux-x86-64"}, deps
     assert {"libc", "libm"} <= names
@@ -238,7 +238,7 @@ def test_shipped_sources_rebuild_to_the_same_fmu(
         .sourceFileSets[0]
         .sourceFiles
     )
-    lib = fmu._library(unzip, md)
+    lib = fmu.library_path(unzip, md)
     lib.unlink()
     cc = shutil.which("cc") or shutil.which("gcc")
     assert cc, "a C compiler is needed"
@@ -383,7 +383,7 @@ def test_plant_fmu_is_the_toolkits_rk4_for_any_step_size(
     _fixed, rk4h = fmu.plant_functions(system)
     with fmu.FmuSlave(built.get("plant", version)) as plant:
         plant.instantiate()
-        fmu._setup(plant, names)
+        fmu.setup(plant, names)
         np.testing.assert_array_equal(plant.get(STATE), x)
         t = 0.0
         for h in (dt, dt, 3 * dt, 0.5 * dt, 2.5 * dt):
@@ -545,7 +545,7 @@ def test_non_finite_parameters_are_refused(built: Built, version: int) -> None:
 def test_plant_refuses_a_non_finite_torque(built: Built) -> None:
     with fmu.FmuSlave(built.get("plant", 2)) as p:
         p.instantiate()
-        fmu._setup(p, {"theta1_0": 1.0})
+        fmu.setup(p, {"theta1_0": 1.0})
         assert p.set({"tau1": math.nan}) == OK
         assert p.do_step(0.0, 0.0167) == DISCARD
         assert "input tau1" in p.last_message()
@@ -810,7 +810,7 @@ def test_valgrind_finds_no_leak_or_error_over_a_thousand_cycles(
             "--errors-for-leak-kinds=all",
             "--error-exitcode=9",
             str(tmp_path / "h"),
-            str(fmu._library(unzip, md)),
+            str(fmu.library_path(unzip, md)),
             md.guid,
             "1000",
         ],
@@ -851,7 +851,7 @@ def test_without_saturation_there_are_no_limit_parameters(lqr: Any, tmp_path: Pa
     report = fmu.check_fmu(path, free, steps, ctrl=K[66], cases=SUBSET[:4])
     assert report.ok, report.problems
     # The reference case asks for more than 400 N.m at first: unsaturated here.
-    cols, data = fmu._read_reference(zipfile.ZipFile(path).read("resources/reference.csv").decode())
+    cols, data = fmu.read_reference(zipfile.ZipFile(path).read("resources/reference.csv").decode())
     assert np.nanmax(np.abs(data[:, cols.index("tau1")])) > 400.0
 
 
