@@ -2,7 +2,7 @@
  * The trained controller behind the model interface (model.h).
  *
  * The control law itself is CasADi-generated C (law.c, made per export by
- * gflqr_cas/fmu.py from the same step Functions the toolkit simulates):
+ * gflqr_cas/fmu/build.py from the same step Functions the toolkit simulates):
  *
  *   cl_first / cl_rest (x[NX], xstar[NX], ctrl[N_CTRL], mem[N_MEM], tau_max[N_JOINTS])
  *       -> (tau[N_JOINTS], mem_next[N_MEM], ok, aux[N_AUX])
@@ -17,9 +17,10 @@
  * Sample and hold: doStep(t, h) samples the inputs (measured state, reference)
  * as they are at t, computes the torque and holds it as the output until the
  * next doStep. Before the first doStep the outputs are their start values (0).
- * Non-finite inputs, or a law that reports failure (ok == 0: Riccati residual
- * above tolerance, non-finite torque), make doStep return Discard and commit
- * nothing: a torque is only ever produced with status OK from finite inputs.
+ * A non-finite input makes doStep return Error (the run ends, see instance.h); a
+ * law that reports failure (ok == 0: Riccati residual above tolerance, non-finite
+ * torque) makes it return Discard. Either commits nothing: a torque is only ever
+ * produced with status OK from finite inputs.
  *
  * config.h (value references, sizes) and model_tables.h (names, start values)
  * are generated per export.
@@ -165,25 +166,27 @@ ModelStatus model_initialize(void *data, const ModelLogger *logger) {
   return MODEL_OK;
 }
 
+/* A non-finite input ends the run with Error and this one message (instance.h says why
+ * not Discard); the wrapper then keeps quiet. */
+static ModelStatus non_finite(const ModelLogger *logger, unsigned int vr, double value, double t) {
+  model_logf(logger, MODEL_ERROR, LOG_ERROR,
+             "input %s = %g is not finite at t = %.17g: no torque computed, the run ends here "
+             "(outputs keep their last values; reset or free the instance)",
+             VAR_NAMES[vr], value, t);
+  return MODEL_ERROR;
+}
+
 ModelStatus model_do_step(void *data, void *work, double t, double h, const ModelLogger *logger) {
   (void)h;
   Data *d = (Data *)data;
   for (int i = 0; i < NX; ++i) {
     if (!isfinite(d->x[i])) {
-      model_logf(logger, MODEL_DISCARD, LOG_DISCARD,
-                 "input %s = %g is not finite at t = %.17g: no torque computed, outputs keep their "
-                 "last values",
-                 VAR_NAMES[VR_X + i], d->x[i], t);
-      return MODEL_DISCARD;
+      return non_finite(logger, VR_X + i, d->x[i], t);
     }
   }
   for (int i = 0; i < N_JOINTS; ++i) {
     if (!isfinite(d->ref[i])) {
-      model_logf(logger, MODEL_DISCARD, LOG_DISCARD,
-                 "input %s = %g is not finite at t = %.17g: no torque computed, outputs keep their "
-                 "last values",
-                 VAR_NAMES[VR_REF + i], d->ref[i], t);
-      return MODEL_DISCARD;
+      return non_finite(logger, VR_REF + i, d->ref[i], t);
     }
   }
   int d_cold = 0;

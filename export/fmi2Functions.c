@@ -134,7 +134,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
   return (fmi2Status)instance_set_float64(INST(c), "fmi2SetReal", vr, nvr, value, nvr);
 }
 
-#define GET_MODES (MODE_INIT | MODE_STEP | MODE_TERMINATED)
+#define GET_MODES (MODE_INIT | MODE_STEP | MODE_TERMINATED | MODE_ERROR)
 #define SET_MODES (MODE_INSTANTIATED | MODE_INIT | MODE_STEP)
 
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
@@ -297,7 +297,9 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
     instance_logf(inst, MODEL_DISCARD, LOG_DISCARD, "fmi2GetBooleanStatus: only fmi2Terminated is available");
     return fmi2Discard;
   }
-  *value = fmi2False; /* the FMU never asks to end the simulation */
+  /* True after a discarded step or the error that ended the run: a master that asks
+   * after Discard (fmusim does) ends instead of retrying (FMI 2.0.4 §4.2.3). */
+  *value = instance_end_requested(inst) ? fmi2True : fmi2False;
   return fmi2OK;
 }
 

@@ -23,7 +23,7 @@
     if (!(c)) return fmi3Error; \
   } while (0)
 
-#define GET_MODES (MODE_INIT | MODE_STEP | MODE_TERMINATED)
+#define GET_MODES (MODE_INIT | MODE_STEP | MODE_TERMINATED | MODE_ERROR)
 #define SET_MODES (MODE_INSTANTIATED | MODE_INIT | MODE_STEP)
 
 static void emit3(Instance *inst, ModelStatus status, const char *category, const char *message) {
@@ -497,8 +497,9 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
   }
   ModelStatus s = instance_do_step(inst, "fmi3DoStep", currentCommunicationPoint, communicationStepSize);
   *eventHandlingNeeded = fmi3False;
-  /* A discarded step leaves the instance usable at the same time point. */
-  *terminateSimulation = fmi3False;
+  /* After a discarded step or the error that ended the run the FMU asks the importer to
+   * end the simulation (FMI 3.0 fmi3DoStep: terminateSimulation) instead of retrying. */
+  *terminateSimulation = instance_end_requested(inst) ? fmi3True : fmi3False;
   *earlyReturn = fmi3False;
   *lastSuccessfulTime = inst->core.time;
   return (fmi3Status)s;

@@ -59,11 +59,15 @@ static unsigned category_bit(const char *category) {
 static void emit_checked(Instance *inst, ModelStatus status, const char *category,
                          const char *message) {
   if (!inst || !inst->emit || !inst->callback) return;
-  int problem = status >= MODEL_DISCARD;
+  /* After the error that ended the run, nothing more is said (see instance.h). */
+  if (inst->failed) return;
+  int error = status >= MODEL_ERROR;
   int enabled = inst->logging_on && (inst->categories & category_bit(category));
-  /* FMI 2 reports errors whatever the debug-logging switch says; FMI 3 forbids
-   * calling the logger when logging is off. */
-  if (enabled || (problem && inst->problems_always)) inst->emit(inst, status, category, message);
+  /* FMI 2.0.4 §2.1.3: an fmi2Error comes with a logger call whatever loggingOn says,
+   * while Discard and other messages are shown "if the FMU was called in debug mode
+   * (loggingOn = fmi2True). Otherwise, logger should not show a message". FMI 3.0
+   * (fmi3InstantiateCoSimulation): with loggingOn = false the logger is never called. */
+  if (enabled || (error && inst->problems_always)) inst->emit(inst, status, category, message);
 }
 
 static void vlogf(Instance *inst, ModelStatus status, const char *category, const char *format,
@@ -101,6 +105,7 @@ static const char *mode_name(unsigned long long mode) {
     case MODE_INIT: return "Initialization Mode";
     case MODE_STEP: return "Step Mode";
     case MODE_TERMINATED: return "Terminated";
+    case MODE_ERROR: return "the Error state";
     default: return "an unknown mode";
   }
 }
@@ -161,6 +166,7 @@ void instance_free(Instance *inst) {
 
 int instance_allowed(Instance *inst, const char *function, unsigned modes) {
   if (inst->core.mode & modes) return 1;
+  if (inst->failed) return 0; /* refused without a word: the error was reported once */
   instance_logf(inst, MODEL_ERROR, LOG_ERROR, "%s: not allowed in %s", function,
                 mode_name(inst->core.mode));
   return 0;
@@ -186,8 +192,9 @@ ModelStatus instance_set_debug_logging(Instance *inst, int logging_on, size_t n,
     inst->logging_on = logging_on;
     inst->categories = CAT_ALL;
   } else if (logging_on) {
+    /* Logging on for the listed categories: exactly those are selected. */
     inst->logging_on = 1;
-    inst->categories |= bits;
+    inst->categories = bits;
   } else {
     inst->categories &= ~bits;
   }
@@ -222,7 +229,8 @@ ModelStatus instance_exit_initialization(Instance *inst, const char *function) {
 }
 
 ModelStatus instance_terminate(Instance *inst, const char *function) {
-  if (!instance_allowed(inst, function, MODE_STEP)) return MODEL_ERROR;
+  /* Terminating after the error is how masters end: accepted, the instance stays failed. */
+  if (!instance_allowed(inst, function, MODE_STEP | MODE_ERROR)) return MODEL_ERROR;
   inst->core.mode = MODE_TERMINATED;
   return MODEL_OK;
 }
@@ -233,6 +241,8 @@ ModelStatus instance_reset(Instance *inst, const char *function) {
   model_setup(inst->data);
   memset(&inst->core, 0, sizeof inst->core);
   inst->core.mode = MODE_INSTANTIATED;
+  inst->failed = 0;
+  inst->end_requested = 0;
   return MODEL_OK;
 }
 
@@ -259,7 +269,9 @@ static int check_arrays(Instance *inst, const char *function, const void *vr, si
 
 ModelStatus instance_get_float64(Instance *inst, const char *function, const unsigned int vr[],
                                  size_t nvr, double values[], size_t nvalues) {
-  if (!instance_allowed(inst, function, MODE_INIT | MODE_STEP | MODE_TERMINATED)) return MODEL_ERROR;
+  /* In the Error state values can still be read, for debugging (they are the last good ones). */
+  if (!instance_allowed(inst, function, MODE_INIT | MODE_STEP | MODE_TERMINATED | MODE_ERROR))
+    return MODEL_ERROR;
   if (!check_arrays(inst, function, vr, nvr, values, nvalues)) return MODEL_ERROR;
   for (size_t i = 0; i < nvr; ++i) {
     const char *name = NULL;
@@ -352,11 +364,20 @@ ModelStatus instance_do_step(Instance *inst, const char *function, double t, dou
     return MODEL_ERROR;
   }
   ModelStatus s = model_do_step(inst->data, inst->work, t, h, &inst->logger);
+  if (s == MODEL_DISCARD) inst->end_requested = 1;
+  if (s >= MODEL_ERROR) {
+    /* The model logged why, once; from now on the instance answers quietly. */
+    inst->core.mode = MODE_ERROR;
+    inst->failed = 1;
+    inst->end_requested = 1;
+  }
   if (s >= MODEL_DISCARD) return s; /* nothing committed: time stays at t */
   inst->core.time = t + h;
   inst->core.steps += 1;
   return s;
 }
+
+int instance_end_requested(const Instance *inst) { return inst->failed || inst->end_requested; }
 
 static size_t blob_size(void) { return sizeof(StateHeader) + model_data_size(); }
 
@@ -420,6 +441,9 @@ ModelStatus instance_set_state(Instance *inst, const char *function, const void 
   }
   inst->core = box->header.core;
   memcpy(inst->data, BOX_DATA(box), model_data_size());
+  /* Restoring a state taken before the error is the standard's way to go on (§2.1.3/§2.2.3). */
+  inst->failed = inst->core.mode == MODE_ERROR;
+  inst->end_requested = inst->failed;
   return MODEL_OK;
 }
 

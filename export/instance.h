@@ -10,10 +10,26 @@
  *     initialisation, non-positive or non-finite step sizes and a communication
  *     point that is not the instance's time are refused with Error and a logged
  *     message. A refused call changes nothing, so the instance stays usable.
- *   - A step the model cannot take (non-finite input, failed control law)
- *     returns Discard: nothing is committed, time does not advance, outputs keep
- *     their last values; the importer may fix the inputs and retry at the same
- *     time, restore an FMU state, reset or terminate.
+ *   - A non-finite input ends the run: doStep returns Error once, with one
+ *     message naming the variable and its value, and the instance enters the
+ *     Error state. FMI 2.0.4 §2.1.3 and FMI 3.0 §2.2.3 ("Status Returned by
+ *     Functions"): after Error "the simulation cannot be continued with this FMU
+ *     instance"; the importer may restore an FMU state (setFMUState), reset or free
+ *     the instance. Discard would be wrong here: it says the step could not be
+ *     taken *as asked* and invites a retry (fmusim retries from
+ *     fmi2LastSuccessfulTime, forever, on the same NaN). In the Error state every
+ *     other call is refused with Error and without a message (no log flood);
+ *     getters still answer (values for debugging) and terminate is accepted.
+ *   - A step the model cannot take although its inputs are finite (a failed
+ *     control law, a plant state that became non-finite) returns Discard:
+ *     nothing is committed, time does not advance, outputs keep their last
+ *     values, and the FMU asks to end the simulation (fmi2GetBooleanStatus
+ *     (fmi2Terminated) and FMI 3 doStep's terminateSimulation are true), as the
+ *     toolkit's own loop ends such a run.
+ *   - Logging obeys loggingOn and the categories selected by setDebugLogging.
+ *     Discard and information messages are only logged when enabled; FMI 2
+ *     (§2.1.3: for fmi2Error "function logger was called") reports errors also
+ *     with logging off, FMI 3 never calls the logger with logging off.
  */
 #ifndef GFLQR_INSTANCE_H
 #define GFLQR_INSTANCE_H
@@ -26,10 +42,11 @@ typedef enum {
   MODE_INSTANTIATED = 1u << 0,
   MODE_INIT = 1u << 1,
   MODE_STEP = 1u << 2,
-  MODE_TERMINATED = 1u << 3
+  MODE_TERMINATED = 1u << 3,
+  MODE_ERROR = 1u << 4 /* a call returned Error that ends the run (non-finite input) */
 } Mode;
 
-#define MODE_ANY (MODE_INSTANTIATED | MODE_INIT | MODE_STEP | MODE_TERMINATED)
+#define MODE_ANY (MODE_INSTANTIATED | MODE_INIT | MODE_STEP | MODE_TERMINATED | MODE_ERROR)
 
 /* The part of an instance that an FMU state captures besides the model data.
  * Only 8-byte fields, so the struct has no padding to leak into serialised bytes. */
@@ -66,6 +83,8 @@ struct Instance {
   int logging_on;           /* debug logging switched on */
   int problems_always;      /* FMI 2: errors are reported even with logging off */
   unsigned categories;      /* enabled log categories (bit mask) */
+  int failed;               /* the run ended with Error: refuse quietly until reset */
+  int end_requested;        /* a step was discarded: the FMU asks to end the simulation */
   void *data;               /* model_data_size() bytes */
   void *work;               /* model_work_size() bytes */
   ModelLogger logger;
@@ -105,6 +124,9 @@ ModelStatus instance_no_variables(Instance *inst, const char *function, const un
 ModelStatus instance_unsupported(Instance *inst, const char *function, const char *why);
 
 ModelStatus instance_do_step(Instance *inst, const char *function, double t, double h);
+
+/* 1 when the FMU asks the importer to end the simulation (a discarded step or an error). */
+int instance_end_requested(const Instance *inst);
 
 ModelStatus instance_get_state(Instance *inst, const char *function, void **state);
 ModelStatus instance_set_state(Instance *inst, const char *function, const void *state);

@@ -2,7 +2,7 @@
  * The arm (plant) behind the model interface (model.h): torque in, state out.
  *
  * The dynamics step is CasADi-generated C (plant.c, made per export by
- * gflqr_cas/fmu.py):
+ * gflqr_cas/fmu/build.py):
  *
  *   plant_rk4  (x[NX], tau[N_JOINTS], p[2 N_JOINTS])       -> x_next   one RK4 step of PLANT_DT
  *   plant_rk4h (x[NX], tau[N_JOINTS], p[2 N_JOINTS], h)    -> x_next   one RK4 step of length h
@@ -139,10 +139,12 @@ ModelStatus model_do_step(void *data, void *work, double t, double h, const Mode
   Data *d = (Data *)data;
   for (int i = 0; i < N_JOINTS; ++i) {
     if (!isfinite(d->tau[i])) {
-      model_logf(logger, MODEL_DISCARD, LOG_DISCARD,
-                 "input %s = %g is not finite at t = %.17g: the state is not advanced",
+      /* The run ends with Error and this one message (instance.h says why not Discard). */
+      model_logf(logger, MODEL_ERROR, LOG_ERROR,
+                 "input %s = %g is not finite at t = %.17g: the state is not advanced, the run "
+                 "ends here (reset or free the instance)",
                  VAR_NAMES[VR_TAU + i], d->tau[i], t);
-      return MODEL_DISCARD;
+      return MODEL_ERROR;
     }
   }
   Work s = work_sizes();

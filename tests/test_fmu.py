@@ -10,6 +10,7 @@ import tempfile
 import threading
 import zipfile
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import fmpy
@@ -288,6 +289,128 @@ def test_cosimulation_reproduces_engine_on_all_88_cases(built: Built, version: i
 
 
 @pytest.mark.parametrize("version", VERSIONS)
+def test_the_controller_says_what_it_was_trained_for(built: Built, version: int) -> None:
+    """Settling rule, delay and master order: in the description and a vendor annotation."""
+    import xml.etree.ElementTree as ET
+
+    path = built.get("gflqr", version)
+    root = ET.fromstring(zipfile.ZipFile(path).read("modelDescription.xml"))
+    text = root.get("description") or ""
+    assert "settling = first (first touch of the band), delay 0 samples" in text
+    assert "co-simulate it sequentially" in text
+    found = root.findall(
+        ".//VendorAnnotations/Tool[@name='gflqr-cas']/Deployment"
+        if version == 2
+        else ".//Annotations/Annotation[@type='org.gflqr-cas.deployment']/Deployment"
+    )
+    assert len(found) == 1
+    assert found[0].attrib == {
+        "settling": "first",
+        "delaySteps": "0",
+        "masterOrder": "sequential",
+        "stepSize": "0.0167",
+    }
+    plant = ET.fromstring(zipfile.ZipFile(built.get("plant", version)).read("modelDescription.xml"))
+    assert plant.find(".//Deployment") is None
+
+
+def _delayed_loop(system: System, steps: StepFunctions, ctrl: Any, x0: Any, xs: Any) -> Any:
+    """An independent one-sample-delay loop: the plant applies the previous torque (0 first)."""
+    sim = system.cfg.sim
+    x, applied, mem = np.array(x0, float), np.zeros(system.n), np.zeros(steps.n_mem)
+    states, torques = [x.copy()], []
+    for k in range(sim.max_steps + 1):
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x - xs)) <= sim.tol or k == sim.max_steps:
+            break
+        ok = 0.0
+        if k > 0:
+            _xn, tau, mem_n, ok, _aux = steps.rest(x, xs, ctrl, np.ones(4), mem)
+        if k == 0 or float(ok) == 0.0:
+            _xn, tau, mem_n, ok, _aux = steps.first(x, xs, ctrl, np.ones(4), mem)
+        assert float(ok) != 0.0
+        mem = np.asarray(mem_n).ravel()
+        torques.append(applied.copy())
+        x = np.asarray(system.rk4(x, applied, np.ones(4))).ravel()
+        applied = np.asarray(tau).ravel()
+        states.append(x.copy())
+    return np.array(states), np.array(torques)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_jacobi_master_applies_each_torque_one_sample_late(
+    built: Built, cases: Any, version: int
+) -> None:
+    system = built.system
+    x0, xs = cases
+    steps = gflqr_steps(system, built.gf.shape)
+    with (
+        fmu.FmuSlave(built.get("gflqr", version)) as ctrl,
+        fmu.FmuSlave(built.get("plant", version)) as plant,
+    ):
+        for i in SUBSET[:4]:
+            run = fmu.cosimulate(ctrl, plant, x0[i], xs[i], system.cfg.sim, order="jacobi")
+            rk4 = fmu.cosimulate(ctrl, system, x0[i], xs[i], system.cfg.sim, order="jacobi")
+            seq = fmu.cosimulate(ctrl, plant, x0[i], xs[i], system.cfg.sim)
+            states, torques = _delayed_loop(system, steps, built.gf.vector, x0[i], xs[i])
+            assert run.steps == rk4.steps == len(torques)
+            np.testing.assert_array_equal(run.states, rk4.states)
+            np.testing.assert_allclose(run.states, states, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(run.torques, torques, rtol=0, atol=1e-9)
+            assert np.all(run.torques[0] == 0.0)
+            # The torque computed from x0 (the sequential master's first) is applied second.
+            np.testing.assert_array_equal(run.torques[1], seq.torques[0])
+            assert run.steps != seq.steps or not np.array_equal(run.states, seq.states)
+            # The cost is the toolkit's: Ts + sum(IAC / tau_max).
+            if run.status == Status.SETTLED:
+                iac = np.abs(run.torques).sum(axis=0) * system.cfg.sim.dt
+                expected = run.steps * system.cfg.sim.dt + np.sum(iac / system.tau_max)
+                assert run.cost == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_jacobi_check_reports_outcomes_and_compares_with_a_given_reference(
+    built: Built, version: int
+) -> None:
+    system = built.system
+    steps = gflqr_steps(system, built.gf.shape)
+    pick = list(SUBSET[:3])
+
+    def delayed(x0: Any, xs: Any) -> Any:
+        runs = [
+            _delayed_loop(system, steps, built.gf.vector, a, b) for a, b in zip(x0, xs, strict=True)
+        ]
+        m = max(len(r[0]) for r in runs)
+        pad = np.full((len(runs), m, 4), np.nan)
+        tq = np.full((len(runs), m, 2), np.nan)
+        for j, (st, t) in enumerate(runs):
+            pad[j, : len(st)] = st
+            tq[j, : len(t)] = t
+        status = [
+            0 if np.max(np.abs(st[-1] - b)) <= system.cfg.sim.tol else 1
+            for (st, _), b in zip(runs, xs, strict=True)
+        ]
+        return SimpleNamespace(
+            steps=np.array([len(t) for _, t in runs]),
+            status=np.array(status),
+            states=pad,
+            torques=tq,
+        )
+
+    path = built.get("gflqr", version)
+    alone = fmu.check_fmu(path, master="jacobi", cases=pick)
+    assert alone.ok, alone.problems
+    assert set(alone.outcomes) == {"plant FMU, jacobi", "system.rk4, jacobi"}
+    assert alone.summary()["master"] == "jacobi"
+    assert len(alone.outcomes["plant FMU, jacobi"]) == 3
+    compared = fmu.check_fmu(path, master="jacobi", cases=pick, reference=delayed)
+    assert compared.ok, compared.problems
+    assert compared.max_state_deviation["plant FMU, jacobi vs reference"] <= 1e-9
+    assert compared.settling_mismatches["system.rk4, jacobi vs reference"] == 0
+    with pytest.raises(fmu.FmuError, match="master must be one of"):
+        fmu.check_fmu(path, master="gauss")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("version", VERSIONS)
 def test_static_lqr_with_per_case_gains_as_parameters(
     built: Built, cases: Any, version: int
 ) -> None:
@@ -502,30 +625,70 @@ def test_fmi3_logging_off_means_no_logger_calls(built: Built) -> None:
 def test_non_finite_input_never_gives_a_torque_with_status_ok(
     built: Built, version: int, bad: float
 ) -> None:
-    s = _started(built.get("gflqr", version))
-    with s:
-        assert _step(s, 0.0, [0.1, 0.2, 0.0, 0.0]) == OK
-        held = s.get(["tau1", "tau2", "q1"])
-        for name, value in (("dtheta1", bad), ("theta2_ref", bad)):
+    """A non-finite input ends the run: Error once, one message, then quiet refusals."""
+    for name, value in (("dtheta1", bad), ("theta2_ref", bad)):
+        with _started(built.get("gflqr", version)) as s:
+            assert _step(s, 0.0, [0.1, 0.2, 0.0, 0.0]) == OK
+            held = s.get(["tau1", "tau2", "q1"])
             x = {"theta1": 0.11, "theta2": 0.21, "dtheta1": 0.1, "dtheta2": 0.0, name: value}
             assert s.set(x) == OK  # accepted, refused by the step that would use it
-            assert s.do_step(0.0167, 0.0167) == DISCARD
-            assert s.messages[-1][:2] == (DISCARD, "logStatusDiscard")
-            assert f"input {name} = " in s.last_message() and "not finite" in s.last_message()
+            before = len(s.messages)
+            assert s.do_step(0.0167, 0.0167) == ERROR
+            assert len(s.messages) == before + 1
+            assert s.messages[-1][:2] == (ERROR, "logStatusError")
+            assert f"input {name} = {value:g} is not finite" in s.last_message()
             np.testing.assert_array_equal(s.get(["tau1", "tau2", "q1"]), held)
             assert s.get(["time"])[0] == 0.0167  # time did not advance
             if version == 2:
-                last = ctypes.c_double()
+                last, ended = ctypes.c_double(), ctypes.c_int()
                 assert s.call("fmi2GetRealStatus", 2, ctypes.byref(last)) == OK
                 assert last.value == 0.0167
-            assert s.set({"theta2_ref": 0.7}) == OK
-        # Fixed inputs: the same step is taken as if nothing had happened.
+                assert s.call("fmi2GetBooleanStatus", 3, ctypes.byref(ended)) == OK
+                assert ended.value == 1  # fmi2Terminated: a master ends instead of retrying
+            # Retrying, even with fixed inputs, is refused without another word.
+            for _ in range(1000):
+                assert s.do_step(0.0167, 0.0167) == ERROR
+            assert s.set({"theta2_ref": 0.7}) == ERROR
+            assert len(s.messages) == before + 1
+            assert s.terminate() == OK
+            # Reset is the way back: then the instance steps like a fresh one.
+            assert s.reset() == OK
+            assert s.enter_initialization() == OK
+            assert s.set({"theta1_ref": 1.5, "theta2_ref": 0.7}) == OK
+            assert s.exit_initialization() == OK
+            assert _step(s, 0.0, [0.1, 0.2, 0.0, 0.0]) == OK
+            np.testing.assert_array_equal(s.get(["tau1", "tau2", "q1"]), held)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_an_fmu_state_from_before_the_error_continues_the_run(built: Built, version: int) -> None:
+    with _started(built.get("gflqr", version)) as s:
+        assert _step(s, 0.0, [0.1, 0.2, 0.0, 0.0]) == OK
+        state = s.get_state()
+        assert _step(s, 0.0167, [math.nan, 0.2, 0.0, 0.0]) == ERROR
+        s.set_state(state)  # FMI 2.0.4 §2.1.3 / FMI 3.0 §2.2.3: restore and go on
         assert _step(s, 0.0167, [0.11, 0.21, 0.1, 0.0]) == OK
-        after = s.get(["tau1", "tau2"])
-    with _started(built.get("gflqr", version)) as fresh:
-        assert _step(fresh, 0.0, [0.1, 0.2, 0.0, 0.0]) == OK
-        assert _step(fresh, 0.0167, [0.11, 0.21, 0.1, 0.0]) == OK
-        np.testing.assert_array_equal(fresh.get(["tau1", "tau2"]), after)
+        s.free_state(state)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_logging_obeys_logging_on_and_the_selected_categories(built: Built, version: int) -> None:
+    path = built.get("lqr", version)
+    with fmu.FmuSlave(path) as s:
+        s.instantiate(logging_on=True)
+        cats = (ctypes.c_char_p * 1)(b"logStatusDiscard")
+        assert s.call(f"fmi{version}SetDebugLogging", True, 1, cats) == OK
+        assert s.do_step(0.0, 0.0167) == ERROR  # not in Step Mode: a logStatusError message
+        # FMI 3 logs only what is selected; FMI 2 reports errors whatever is selected.
+        assert len(s.messages) == (1 if version == 2 else 0)
+        both = (ctypes.c_char_p * 2)(b"logStatusDiscard", b"logStatusError")
+        assert s.call(f"fmi{version}SetDebugLogging", True, 2, both) == OK
+        assert s.do_step(0.0, 0.0167) == ERROR
+        assert s.messages[-1][1] == "logStatusError"
+    with fmu.FmuSlave(path) as s:
+        s.instantiate(logging_on=False)
+        assert s.do_step(0.0, 0.0167) == ERROR
+        assert len(s.messages) == (1 if version == 2 else 0)
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -547,9 +710,11 @@ def test_plant_refuses_a_non_finite_torque(built: Built) -> None:
         p.instantiate()
         fmu.setup(p, {"theta1_0": 1.0})
         assert p.set({"tau1": math.nan}) == OK
-        assert p.do_step(0.0, 0.0167) == DISCARD
-        assert "input tau1" in p.last_message()
+        assert p.do_step(0.0, 0.0167) == ERROR
+        assert "input tau1 = nan is not finite" in p.last_message()
         assert p.get(["theta1"])[0] == 1.0
+        count = len(p.messages)
+        assert p.do_step(0.0, 0.0167) == ERROR and len(p.messages) == count
 
 
 # ------------------------------------------------------------------ reset, FMU states
@@ -764,7 +929,7 @@ int main(int argc, char **argv) {
     (void)s2; /* left for fmi2FreeInstance, which frees the instance's states too */
     x[0] = NAN;
     fmi2SetReal(c, vx, 4, x);
-    if (fmi2DoStep(c, 3 * 0.0167, 0.0167, 1) != fmi2Discard) return 5;
+    if (fmi2DoStep(c, 3 * 0.0167, 0.0167, 1) != fmi2Error) return 5;
     fmi2DoStep(c, 0.0, -1.0, 1);
     fmi2Reset(c);
     fmi2FreeInstance(c);
@@ -865,3 +1030,8 @@ def test_export_of_a_controller_file(built: Built, tmp_path: Path) -> None:
     plant = fmu.export_controller_file(src, tmp_path / "Arm.fmu", plant=True)
     report = fmu.check_fmu(plant)
     assert report.ok and report.kind == "plant", report.problems
+    # A plant FMU has no closed loop: the summary says what was checked instead of "0 cases".
+    summary = report.summary()
+    assert "cases" not in summary and summary["passed"] is True
+    assert summary["closed-loop cases"].startswith("none (a plant FMU")
+    assert "resources/reference.csv (open loop" in summary["checked"]

@@ -111,6 +111,7 @@ class FmuSlave:
 
     def instantiate(self, logging_on: bool = True) -> None:
         """Create an instance with fmpy's ``instantiate`` (messages go to :attr:`messages`)."""
+        self.fmu.guid = self.md.guid  # the token instantiate passes: the description's
         try:
             if self.version == 2:
                 self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
