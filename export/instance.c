@@ -67,7 +67,15 @@ static void emit_checked(Instance *inst, ModelStatus status, const char *categor
    * while Discard and other messages are shown "if the FMU was called in debug mode
    * (loggingOn = fmi2True). Otherwise, logger should not show a message". FMI 3.0
    * (fmi3InstantiateCoSimulation): with loggingOn = false the logger is never called. */
-  if (enabled || (error && inst->problems_always)) inst->emit(inst, status, category, message);
+  if (!(enabled || (error && inst->problems_always))) return;
+  /* The same message again (a master retrying a refused call) is said once. */
+  unsigned long long h = 1469598103934665603ull ^ (unsigned long long)status;
+  for (const char *p = category; *p; ++p) h = (h ^ (unsigned char)*p) * 1099511628211ull;
+  for (const char *p = message; *p; ++p) h = (h ^ (unsigned char)*p) * 1099511628211ull;
+  if (h == 0) h = 1;
+  if (h == inst->last_message) return;
+  inst->last_message = h;
+  inst->emit(inst, status, category, message);
 }
 
 static void vlogf(Instance *inst, ModelStatus status, const char *category, const char *format,
@@ -243,6 +251,7 @@ ModelStatus instance_reset(Instance *inst, const char *function) {
   inst->core.mode = MODE_INSTANTIATED;
   inst->failed = 0;
   inst->end_requested = 0;
+  inst->last_message = 0;
   return MODEL_OK;
 }
 

@@ -26,6 +26,9 @@
  *     values, and the FMU asks to end the simulation (fmi2GetBooleanStatus
  *     (fmi2Terminated) and FMI 3 doStep's terminateSimulation are true), as the
  *     toolkit's own loop ends such a run.
+ *   - A message identical to the one logged just before is not logged again: a
+ *     master that retries a refused call (libcosim retries a failed step from the
+ *     same time) gets the reason once, not once per retry.
  *   - Logging obeys loggingOn and the categories selected by setDebugLogging.
  *     Discard and information messages are only logged when enabled; FMI 2
  *     (§2.1.3: for fmi2Error "function logger was called") reports errors also
@@ -85,6 +88,7 @@ struct Instance {
   unsigned categories;      /* enabled log categories (bit mask) */
   int failed;               /* the run ended with Error: refuse quietly until reset */
   int end_requested;        /* a step was discarded: the FMU asks to end the simulation */
+  unsigned long long last_message; /* fingerprint of the last message logged (0: none) */
   void *data;               /* model_data_size() bytes */
   void *work;               /* model_work_size() bytes */
   ModelLogger logger;

@@ -448,14 +448,22 @@ def export_fmu(controller: str, out_path: str, fmi_version: str, plant: bool) ->
 @cli.command("validate-fmu")
 @click.argument("fmu_path", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-def validate_fmu(fmu_path: str, as_json: bool) -> None:
+@click.option(
+    "--master",
+    type=click.Choice(["sequential", "jacobi"]),
+    default="sequential",
+    show_default=True,
+    help="Co-simulation order: sequential (controller then plant) or jacobi (parallel: "
+    "a one-sample delay of the torque).",
+)
+def validate_fmu(fmu_path: str, as_json: bool, master: str) -> int:
     """fmpy validation plus closed-loop co-simulation on the 88 cases against the toolkit."""
     from .fmu import check_fmu
 
-    report = check_fmu(fmu_path)
+    report = check_fmu(fmu_path, master=master)  # type: ignore[arg-type]
     _print_values(report.summary(), as_json)
-    if not report.ok:
-        raise click.exceptions.Exit(1)
+    # The exit status (1: passed = False); main() returns what the command returns.
+    return 0 if report.ok else 1
 
 
 @cli.command()
