@@ -226,6 +226,20 @@ def test_the_path_check_finds_a_leaked_build_directory(built: Built, tmp_path: P
     ]
 
 
+def test_validate_fmu_returns_a_failing_status(built: Built, tmp_path: Path) -> None:
+    from gflqr_cas.cli import cli
+
+    leaky = tmp_path / "leaky.fmu"
+    with zipfile.ZipFile(built.get("lqr", 2)) as src, zipfile.ZipFile(leaky, "w") as dst:
+        for name in src.namelist():
+            extra = b"/* /tmp/gflqr-fmu-x/ */" if name == "sources/law.c" else b""
+            dst.writestr(name, src.read(name) + extra)
+    args = ["validate-fmu", str(leaky)]
+    assert cli.main(args=args, prog_name="gflqr-cas", standalone_mode=False) == 1
+    args = ["validate-fmu", str(built.get("lqr", 2))]
+    assert cli.main(args=args, prog_name="gflqr-cas", standalone_mode=False) == 0
+
+
 @pytest.mark.parametrize("version", VERSIONS)
 def test_shipped_sources_rebuild_to_the_same_fmu(
     built: Built, version: int, tmp_path: Path
@@ -400,7 +414,12 @@ def test_jacobi_check_reports_outcomes_and_compares_with_a_given_reference(
     alone = fmu.check_fmu(path, master="jacobi", cases=pick)
     assert alone.ok, alone.problems
     assert set(alone.outcomes) == {"plant FMU, jacobi", "system.rk4, jacobi"}
-    assert alone.summary()["master"] == "jacobi"
+    summary = alone.summary()
+    assert summary["master"] == "jacobi"
+    status, n_steps, cost = alone.outcomes["plant FMU, jacobi"][2]
+    assert summary["case 2, plant FMU, jacobi"] == (
+        f"{status.name.lower()} after {n_steps} steps, J = {cost:.6g}"
+    )
     assert len(alone.outcomes["plant FMU, jacobi"]) == 3
     compared = fmu.check_fmu(path, master="jacobi", cases=pick, reference=delayed)
     assert compared.ok, compared.problems

@@ -97,6 +97,13 @@ class FmuReport:
         for k, runs in self.outcomes.items():
             settled = sum(r[0] == Status.SETTLED for r in runs)
             out[f"settled, {k}"] = f"{settled} of {len(runs)}"
+        if self.master == "jacobi" and self.outcomes:
+            # No engine reference for this order yet: each case's outcome is the result.
+            name, runs = next(iter(self.outcomes.items()))
+            for i, (status, steps, cost) in enumerate(runs):
+                out[f"case {i}, {name}"] = (
+                    f"{status.name.lower()} after {steps} steps, J = {cost:.6g}"
+                )
         for k, v in self.max_state_deviation.items():
             out[f"max state deviation, {k}"] = v
         for k, v in self.max_torque_deviation.items():
