@@ -36,9 +36,10 @@ class FmuSlave:
     """One co-simulation FMU: fmpy's ``FMU2Slave``/``FMU3Slave`` (:attr:`fmu`), FMI 2 or 3.
 
     The life cycle is fmpy's own; the calls a master makes every step use fmpy's
-    ctypes functions of the same slave object directly. The library is loaded once; :meth:`instantiate` / :meth:`free_instance` can be
-    repeated. Value-reference arrays and value buffers are preallocated ctypes
-    arrays, so the per-step calls do not allocate. Calls return the FMI status
+    ctypes functions of the same slave object directly. The library is loaded once;
+    :meth:`instantiate` / :meth:`free_instance` can be repeated. Value-reference
+    arrays and value buffers are preallocated ctypes arrays, so the per-step calls do
+    not allocate. Calls return the FMI status
     instead of raising, and every message the FMU logs is kept in :attr:`messages`.
 
     Parameters
