@@ -1,0 +1,167 @@
+"""``gflqr-cas plot``: the figures of docs/conventions.md §8 that the inputs allow.
+
+Each figure is written or skipped with a reason the command prints, so a user sees
+what a missing ``--run`` or ``--robustness`` costs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..errors import ArtifactError
+from ..paper import COMPARISON_CASE
+from .common import controller_and_system, input_dir, output_dir
+
+#: Figure names in the order they are made, and their files.
+FIGURES = {
+    "surfaces": "surfaces.png",
+    "comparison": "comparison.png",
+    "history": "history.png",
+    "robustness": "robustness.png",
+}
+
+
+@dataclass
+class FiguresResult:
+    """Figures written (name to path) and figures skipped (name to the reason)."""
+
+    made: dict[str, Path] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
+
+
+class Comparison(NamedTuple):
+    """The paper's single case run by both controllers, under the stop rule and past it."""
+
+    case: Any
+    gflqr: Any
+    lqr: Any
+    gflqr_full: Any
+    lqr_full: Any
+
+
+def comparison_runs(system: Any, ctrl: Any, base: Any, cases: list[Any]) -> Comparison:
+    """The paper's single case, (180°, 0°) → (90°, 45°): GF-LQR and its optimal LQR.
+
+    Each controller runs twice: under the stop rule (its ``Ts`` and ``J``) and on to
+    the end of the horizon, so a figure can show whether the arm stays settled. The
+    second run is the same loop with a band no sampled error reaches (the smallest
+    positive float, so the settings stay valid), so it takes the same steps up to the
+    stop and goes on with the same law to the end of the horizon.
+    """
+    from ..controller import gflqr_steps, static_q_steps
+    from ..rollout import simulate
+
+    start, target = (np.radians(v) for v in COMPARISON_CASE)
+    case = next(c for c in cases if np.allclose(c.start, start) and np.allclose(c.target, target))
+    ones = system.dyn.nominal_params
+    sim = system.cfg.sim
+    past_stop = replace(sim, tol=math.ulp(0.0))
+    g_steps = gflqr_steps(system, ctrl.shape)
+    q_steps = static_q_steps(system)
+    q = 10.0 ** base.log10_q[case.index]
+    runs = [
+        simulate(steps, case.x0, case.xstar, c, ones, s, system.tau_max)
+        for s in (sim, past_stop)
+        for steps, c in ((g_steps, ctrl.vector), (q_steps, q))
+    ]
+    return Comparison(case, runs[0], runs[1], runs[2], runs[3])
+
+
+def history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
+    """A run's training history: ``history.csv`` of a run directory, or beside a
+    shipped controller ``<name>.json`` its ``<name>_history.csv`` (as in ``models/``)."""
+    for candidate in (
+        run_dir / "history.csv",
+        run_dir / f"{Path(controller_path).stem}_history.csv",
+    ):
+        if candidate.is_file():
+            return candidate
+    found = sorted(run_dir.glob("*_history.csv"))
+    return found[0] if len(found) == 1 else None
+
+
+def _history_reference(run: Path) -> str:
+    """What a run's history scores are measured against, for the figure's title."""
+    from ..baseline import Baseline
+
+    saved = run / "baseline.json"
+    if not saved.is_file():
+        return "the baseline the run trained with"
+    try:
+        theirs = Baseline.from_json(json.loads(saved.read_text(encoding="utf-8")))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ArtifactError(f"'{saved}' is not a readable baseline: {exc}") from exc
+    return f"the run's own baseline.json (mean $J^{{LQR*}}$ = {theirs.cost.mean():.4f})"
+
+
+def check_study_dir(path: str | Path, option: str = "--robustness") -> Path:
+    """An existing robustness study folder (with its ``study.json`` or ``chunks/``)."""
+    p = input_dir(path, option)
+    if not ((p / "study.json").is_file() or (p / "chunks").is_dir()):
+        raise ArtifactError(f"{option}: '{p}' is not a robustness study (no study.json)")
+    return p
+
+
+def figures(
+    controller_path: str | Path,
+    out_dir: str | Path,
+    run_dir: str | Path | None = None,
+    robustness_dir: str | Path | None = None,
+    *,
+    ctrl_system: tuple[Any, Any] | None = None,
+    base: Any = None,
+) -> FiguresResult:
+    """Write every figure the inputs allow into ``out_dir``; say why the others are not.
+
+    ``ctrl_system`` and ``base`` let the report pass what it already built.
+    """
+    from .. import plots
+    from ..baseline import compute_baseline
+    from ..files import check_output_path
+    from ..robustness import merge_chunks
+    from ..scenarios import training_cases
+
+    run = input_dir(run_dir, "--run") if run_dir is not None else None
+    study = check_study_dir(robustness_dir) if robustness_dir is not None else None
+    out = output_dir(out_dir, "--out")
+    for name in FIGURES.values():
+        check_output_path(out / name)
+    ctrl, system = ctrl_system or controller_and_system(controller_path)
+    result = FiguresResult()
+    result.made["surfaces"] = plots.plot_surfaces(
+        ctrl.shape, ctrl.params, out / FIGURES["surfaces"]
+    )
+    cases = training_cases(system.cfg.cases)
+    base = base if base is not None else compute_baseline(system, cases)
+    cmp = comparison_runs(system, ctrl, base, cases)
+    result.made["comparison"] = plots.plot_comparison(
+        cmp.gflqr,
+        cmp.lqr,
+        cmp.case.xstar,
+        system.cfg.sim.dt,
+        out / FIGURES["comparison"],
+        tau_max=system.tau_max,
+        full=(cmp.gflqr_full, cmp.lqr_full),
+        tol=system.cfg.sim.tol,
+    )
+    history = history_file(run, controller_path) if run is not None else None
+    if history is not None and run is not None:
+        result.made["history"] = plots.plot_training_history(
+            history, out / FIGURES["history"], reference=_history_reference(run)
+        )
+    elif run is None:
+        result.skipped["history"] = "no --run RUN_DIR given (a training run's history.csv)"
+    else:
+        result.skipped["history"] = f"no history.csv in '{run}'"
+    if study is not None:
+        table = merge_chunks(study)
+        result.made["robustness"] = plots.plot_robustness(table, out / FIGURES["robustness"])
+    else:
+        result.skipped["robustness"] = "no --robustness STUDY_DIR given"
+    return result
