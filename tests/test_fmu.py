@@ -1052,6 +1052,6 @@ def test_export_of_a_controller_file(built: Built, tmp_path: Path) -> None:
     assert report.ok and report.kind == "plant", report.problems
     # A plant FMU has no closed loop: the summary says what was checked instead of "0 cases".
     summary = report.summary()
-    assert "cases" not in summary and summary["passed"] is True
+    assert "cases" not in summary and summary["passed"] is True  # not "cases = 0"
     assert summary["closed-loop cases"].startswith("none (a plant FMU")
     assert "resources/reference.csv (open loop" in summary["checked"]

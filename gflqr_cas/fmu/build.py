@@ -34,6 +34,7 @@ from ..dynamics import System, build_system, rk4_expr
 from ..engine import CFLAGS, Engine, find_compiler
 from ..errors import ToolchainError
 from ..files import atomic_write_text, atomic_writer, check_output_path
+from ..paper import COMPARISON_CASE
 from .layout import (
     FMU_CFLAGS,
     FmuError,
@@ -56,10 +57,8 @@ from .layout import (
 if TYPE_CHECKING:
     from ..artifacts import TrainedController
 
-#: The case the shipped reference trajectory shows (``docs/conventions.md §8``): start
-#: (180°, 0°), target (90°, 45°).
-REFERENCE_START_DEG = (180.0, 0.0)
-REFERENCE_TARGET_DEG = (90.0, 45.0)
+#: The case the shipped reference trajectory shows: the paper's comparison case (degrees).
+REFERENCE_START_DEG, REFERENCE_TARGET_DEG = COMPARISON_CASE
 
 # --------------------------------------------------------------------------- generated C
 

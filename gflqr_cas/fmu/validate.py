@@ -92,7 +92,7 @@ class FmuReport:
             # A plant has no law to close a loop with: say so instead of "0 cases".
             out["closed-loop cases"] = "none (a plant FMU: driven open loop by reference.csv)"
         else:
-            out["closed-loop cases"] = self.n_cases
+            out["cases"] = self.n_cases  # closed-loop cases (jobs.fmu reads this key)
             out["master"] = self.master
         for k, runs in self.outcomes.items():
             settled = sum(r[0] == Status.SETTLED for r in runs)
