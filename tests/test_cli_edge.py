@@ -109,6 +109,7 @@ def test_robustness_resume_refuses_other_settings(tmp_path, capsys) -> None:
 class _Report:
     def __init__(self, ok: bool) -> None:
         self.ok = ok
+        self.checked = ["closed-loop co-simulation on 3 cases (jacobi)"]
 
     def summary(self) -> dict[str, object]:
         return {"fmu": "x.fmu", "kind": "controller", "passed": self.ok, "cases": 3}
