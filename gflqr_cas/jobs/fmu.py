@@ -33,21 +33,6 @@ class ValidationResult:
     passed: bool
 
 
-def _checked(summary: dict[str, Any]) -> list[str]:
-    """Say in words what the validator ran, from its summary (not what its help promises)."""
-    lines = ["fmpy's model-description and archive validation"]
-    cases = int(summary.get("cases", 0) or 0)
-    kind = summary.get("kind", "")
-    comparisons = [k.split(", ", 1)[1] for k in summary if k.startswith("max state deviation, ")]
-    if cases:
-        lines.append(f"closed-loop co-simulation on {cases} cases: " + "; ".join(comparisons))
-    else:
-        lines.append(
-            f"no closed-loop co-simulation (a {kind or 'this'} FMU has no known law to compare)"
-        )
-    return lines
-
-
 def validate_fmu(path: str | Path, *, master: str | None = None) -> ValidationResult:
     """Validate an FMU with fmpy and co-simulate it against the toolkit.
 
@@ -63,9 +48,7 @@ def validate_fmu(path: str | Path, *, master: str | None = None) -> ValidationRe
 
     if not zipfile.is_zipfile(p):
         raise ArtifactError(f"'{p}' is not an FMU (not a zip archive)")
-    # The fmu branch adds `master` to check_fmu; pass it only when asked so that the
-    # default stays the validator's own.
     kwargs: dict[str, Any] = {} if master is None else {"master": master}
     report = check_fmu(p, **kwargs)
-    values = report.summary()
-    return ValidationResult(_checked(values), values, bool(report.ok))
+    # What the validator says it ran, not what its help promises.
+    return ValidationResult(list(report.checked), report.summary(), bool(report.ok))
