@@ -16,7 +16,7 @@ from gflqr_cas.dynamics import System
 from gflqr_cas.errors import ArtifactError
 from gflqr_cas.fuzzy import tree_outputs_numpy
 from gflqr_cas.genome import encode
-from gflqr_cas.verify import PRESETS, falsify, linear, replay_case, verify_job
+from gflqr_cas.verify import PRESETS, bidsquare, falsify, linear, replay_case, verify_job
 from gflqr_cas.verify.certificate import atomic_write
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "gflqr_planar2dof.json"
@@ -79,7 +79,7 @@ def test_small_gain_certificate_agrees_with_a_frequency_sweep() -> None:
     hinf = np.array(
         [np.linalg.norm(Dh * np.linalg.solve(zI - m, Lm) * Dh, 2, axis=(1, 2)).max() for m in M]
     )
-    cert = linear.small_gain_certified(M, Lm, np.eye(4), D)
+    cert = bidsquare.small_gain_certified(M, Lm, np.eye(4), D)
     clear = np.abs(hinf - 1.0) > 1e-3  # the sweep is only accurate away from the threshold
     assert clear.sum() > 30 and 0 < cert.sum() < len(M)
     np.testing.assert_array_equal(cert[clear], hinf[clear] < 1.0)

@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..jobs.common import controller_and_system
 from ..scenarios import training_cases
-from . import certificate, falsify, linear, roa
+from . import bidsquare, certificate, falsify, linear, roa
 from .falsify import FalsifierSettings, replay_case
 from .linear import Progress
 from .roa import RoaSettings, gflqr_engine
@@ -188,7 +188,7 @@ def verify_job(
         (delay_deployed,),
     )
     bid_targets = bid_loops.xstars
-    bid = linear.bid_square(
+    bid = bidsquare.bid_square(
         system,
         ctrl.shape,
         ctrl.params,
