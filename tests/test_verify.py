@@ -13,7 +13,7 @@ from scipy.signal import cont2discrete
 
 from gflqr_cas.artifacts import load_controller, make_controller, save_controller
 from gflqr_cas.dynamics import System
-from gflqr_cas.errors import ArtifactError
+from gflqr_cas.errors import ArtifactError, ConfigError
 from gflqr_cas.fuzzy import tree_outputs_numpy
 from gflqr_cas.genome import encode
 from gflqr_cas.verify import PRESETS, bidsquare, falsify, linear, replay_case, verify_job
@@ -220,3 +220,25 @@ def test_delay_loop_matrix_is_the_delayed_recursion() -> None:
         us.append(u)
         z = M @ z
         np.testing.assert_allclose(z[:4], xs[-1], rtol=1e-12, atol=1e-12)
+
+
+def test_falsifier_searches_deployment_settings(
+    system: System, shipped: object, tmp_path: Path
+) -> None:
+    """A second deployment adds a search coordinate; a delayed case replays exactly."""
+    s = falsify.FalsifierSettings(budget=8, popsize=4, deployments=({}, {"delay_steps": 1}))
+    prob = falsify.Problem(system, shipped, s, reference_q=np.array([[1e3, 1e3, 1.0, 1.0]]))
+    assert prob.dim == 9
+    z = np.random.default_rng(8).uniform(size=(3, 9))
+    z[:, -1] = [0.1, 0.9, 0.95]
+    *_, dep = prob.decode(z)
+    np.testing.assert_array_equal(dep, [0, 1, 1])
+    best: dict[str, object] = {}
+    falsify._track(prob, z[1:], best)
+    case = dict(best["case"])  # type: ignore[arg-type]
+    assert case["deployment"] == {"delay_steps": 1} and case["sim"]["delay_steps"] == 1
+    case["controller"] = str(SHIPPED)
+    path = falsify.save_case(case, tmp_path / "delayed.json", atomic_write)
+    assert replay_case(path)["exact"] is True
+    with pytest.raises(ConfigError, match="unknown deployment settings"):
+        falsify.deployment_sim(system, {"dt": 0.01})
