@@ -358,6 +358,38 @@ def polish(controller: str, out_path: str, sweeps: int, seed: int) -> int:
     return 0
 
 
+@cli.command()
+@click.argument("controller", type=click.Path())
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    default="verify",
+    show_default=True,
+    type=click.Path(),
+    help="Folder for certificate.json, certificate.md, figures and the worst cases.",
+)
+@click.option(
+    "--preset",
+    type=click.Choice(["default", "quick"]),
+    default="default",
+    show_default=True,
+    help="Sizes of the checks (default: minutes on 2 cores; quick: seconds).",
+)
+def verify(controller: str, out_dir: str, preset: str) -> int:
+    """Stability certificates and a falsifier; exits 1 when an enforced check fails."""
+    from .jobs.verify import verify as job
+
+    r = job(controller, out_dir, preset=preset, bars=_bars())
+    for line in r.verdicts:
+        click.echo(line)
+    for line in r.failures:
+        click.echo(f"failure: {line}")
+    click.echo(f"certificate = {r.out_dir / 'certificate.md'}")
+    click.echo(f"passed = {r.ok}")
+    return 0 if r.ok else 1
+
+
 def _error(message: str, code: int) -> int:
     click.echo(f"gflqr-cas: error: {message}", err=True)
     return code

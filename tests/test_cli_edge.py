@@ -264,3 +264,22 @@ def test_a_run_directory_in_use_is_refused(tmp_path, capsys) -> None:
     with DirectoryLock(run):  # another gflqr-cas process, as far as train can tell
         _fails(["train", "--cases", "3", "--out", str(run)], capsys, 1, "in use")
     assert not (run / "config.json").exists()
+
+
+@pytest.mark.parametrize("ok", [True, False])
+def test_verify_exit_code_follows_the_certificate(ok, tmp_path, capsys, monkeypatch) -> None:
+    import gflqr_cas.verify as verify_mod
+
+    cert = {
+        "checks": {
+            "local": {"status": "holds", "enforced": True},
+            "local_delay1": {"status": "fails", "enforced": False},
+        },
+        "failures": [] if ok else ["frozen-Q loop unstable at target [0, 0] deg"],
+    }
+    monkeypatch.setattr(verify_mod, "verify_job", lambda *a, **k: (cert, ok))
+    assert main(["verify", CTRL, "-o", str(tmp_path / "v")]) == (0 if ok else 1)
+    out = capsys.readouterr().out
+    assert "local: holds" in out and "local_delay1: fails (not enforced)" in out
+    assert f"passed = {ok}" in out
+    assert ("failure: frozen-Q" in out) is (not ok)

@@ -40,6 +40,11 @@ LEFT_OUT: dict[str, str] = {
     "source .venv/bin/activate": "this suite's environment is already first on PATH",
 }
 
+#: Commands whose documented exit status is not 0 (the README says why).
+EXPECTED_EXIT: dict[str, int] = {
+    "gflqr-cas verify models/gflqr_planar2dof.json": 1,  # an enforced check fails
+}
+
 #: Extra commands standing in for left-out ones (shortened forms).
 STAND_INS = ["gflqr-cas train --generations 2 --pop-size 8 --islands 2 --out runs/readme"]
 
@@ -98,7 +103,8 @@ def test_readme_command_runs(cmd: str, work: Path) -> None:
         text=True,
         timeout=600,
     )
-    assert proc.returncode == 0, f"{cmd}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
+    want = next((code for pre, code in EXPECTED_EXIT.items() if cmd.startswith(pre)), 0)
+    assert proc.returncode == want, f"{cmd}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
     assert "Traceback" not in proc.stderr
 
 
