@@ -21,6 +21,9 @@ from gflqr_cas import plots
 from gflqr_cas.fuzzy import TreeShape, membership_numpy, tree_outputs_numpy, tsk2_numpy
 from gflqr_cas.genome import decode
 from gflqr_cas.loop import RolloutResult, Status
+from gflqr_cas.plots import common
+from gflqr_cas.plots.robustness import _robust_groups
+from gflqr_cas.plots.trajectories import _run_label
 
 SHAPE = TreeShape()
 
@@ -206,7 +209,7 @@ def test_plot_comparison(tmp_path: Path, rng: np.random.Generator) -> None:
 def test_plot_comparison_with_a_failed_run(tmp_path: Path, rng: np.random.Generator) -> None:
     xstar = np.radians([90.0, 45.0, 0.0, 0.0])
     failed = _run(rng, 599, Status.TIMEOUT)
-    assert "failed (timeout)" in plots._run_label("optimal LQR", failed)
+    assert "failed (timeout)" in _run_label("optimal LQR", failed)
     _assert_sensible_png(
         plots.plot_comparison(_run(rng, 80), failed, xstar, 0.0167, tmp_path / "c.png")
     )
@@ -258,7 +261,7 @@ def _study_table(
 def test_plot_robustness_from_the_study_table(tmp_path: Path, rng: np.random.Generator) -> None:
     table = _study_table(rng)
     _assert_sensible_png(plots.plot_robustness(table, tmp_path / "r.png"), min_px=900)
-    metrics, rates, n_paired, n_both = plots._robust_groups(table)
+    metrics, rates, n_paired, n_both = _robust_groups(table)
     assert n_paired == 400
     assert rates["GF-LQR"] == 1.0 and 0.8 < rates["optimal LQR"] < 1.0
     assert n_both == round(rates["optimal LQR"] * 400)
@@ -287,7 +290,7 @@ def test_plot_robustness_from_plain_arrays(tmp_path: Path, rng: np.random.Genera
         },
     }
     _assert_sensible_png(plots.plot_robustness(table, tmp_path / "r.png"), min_px=900)
-    metrics, _rates, _n, n_both = plots._robust_groups(table)
+    metrics, _rates, _n, n_both = _robust_groups(table)
     assert set(metrics["GF-LQR"]) == {"Ts", "IAC1", "IAC2", "var1", "var2"}
     assert metrics["GF-LQR"]["IAC2"].shape == (n_both,)
     with pytest.raises(ValueError, match="same number of runs"):
@@ -305,7 +308,7 @@ def test_plot_robustness_from_plain_arrays(tmp_path: Path, rng: np.random.Genera
 def caught(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Any]]:
     """The figures the plot functions save, left open for inspection."""
     figs: list[Any] = []
-    real = plots._save
+    real = common.save
 
     def keep(fig: Any, path: str | Path, dpi: int = 120) -> Path:
         figs.append(fig)
@@ -313,11 +316,11 @@ def caught(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Any]]:
         fig.savefig(out, dpi=40)
         return out
 
-    monkeypatch.setattr(plots, "_save", keep)
+    monkeypatch.setattr(common, "save", keep)
     yield figs
-    monkeypatch.setattr(plots, "_save", real)
+    monkeypatch.setattr(common, "save", real)
     for fig in figs:
-        plots.plt.close(fig)
+        common.plt.close(fig)
 
 
 def test_history_islands_over_the_best_gap_and_means_apart(
@@ -402,7 +405,7 @@ def test_robustness_axes_end_at_the_quantile_and_count_the_cut(
     table["Ts"][np.flatnonzero(g_ts)[:3]] = 9.9  # a long tail of three runs
     plots.plot_robustness(table, tmp_path / "r.png")
     ts_ax = caught[0].axes[0]
-    metrics, _rates, _n, _both = plots._robust_groups(table)
+    metrics, _rates, _n, _both = _robust_groups(table)
     allv = np.concatenate([m["Ts"] for m in metrics.values()])
     edge = float(np.quantile(allv, plots.CLIP_QUANTILE))
     assert ts_ax.get_xlim()[1] < 9.0
