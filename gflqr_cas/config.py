@@ -83,7 +83,7 @@ class LqrConfig:
     q_log10_min: float = -2.0
     q_log10_max: float = 6.0
     care_tol: float = 1e-8  # largest accepted relative Riccati residual
-    # Newton-Kleinman steps of the warm-started solve (the value and why: care.py's
+    # Newton-Kleinman steps of the warm-started solve (the value and why: care's
     # WARM_ITERATIONS); a step whose residual still exceeds care_tol is redone cold.
     warm_iterations: int = WARM_ITERATIONS
 
