@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ import numpy as np
 from .config import Config, config_from_dict
 from .dynamics import System
 from .errors import ArtifactError, ConfigError
+from .files import atomic_write_text
 from .fuzzy import TreeParams, TreeShape, decode
 
 SCHEMA = "gflqr-cas/controller"
@@ -90,14 +92,83 @@ def _to_json(ctrl: TrainedController) -> dict[str, Any]:
     }
 
 
+_WINDOWS_ABS = re.compile(r"^[A-Za-z]:[\\/]|^\\\\")
+#: Largest controller file read (a real one is a few kilobytes).
+MAX_CONTROLLER_BYTES = 8 * 1024 * 1024
+
+
+def _portable(value: Any) -> Any:
+    if isinstance(value, str):
+        if value.startswith(("/", "~")) or _WINDOWS_ABS.match(value):
+            # Keep the file's name (what a reader needs), drop where it was.
+            return re.split(r"[\\/]", value.rstrip("/\\"))[-1] or "."
+        return value
+    if isinstance(value, dict):
+        return {k: _portable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_portable(v) for v in value]
+    return value
+
+
+def portable_metadata(training: dict[str, Any]) -> dict[str, Any]:
+    """A copy of controller metadata with every absolute path cut to its file name.
+
+    A controller travels (shipped in the package, inside an FMU's resources), so it
+    must not carry the training machine's folders: a string that starts with ``/``,
+    ``~``, a drive letter or ``\\\\`` is replaced by its last component, at any depth.
+    """
+    out = _portable(dict(training))
+    assert isinstance(out, dict)
+    return out
+
+
 def save_controller(ctrl: TrainedController, path: str | Path) -> Path:
-    """Write a controller file atomically (a crash never leaves half a file)."""
+    """Write a controller file atomically, its metadata made portable.
+
+    Through :func:`gflqr_cas.files.atomic_write_text`: a crash never leaves half a file,
+    and a symlink, device or folder at ``path`` is refused, not replaced.
+    """
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(_to_json(ctrl), indent=1) + "\n")
-    os.replace(tmp, out)
+    data = _to_json(dataclasses.replace(ctrl, training=portable_metadata(ctrl.training)))
+    try:
+        text = json.dumps(data, indent=1, allow_nan=False)
+    except ValueError as exc:
+        raise ArtifactError(f"controller for '{out}' has a non-finite value: {exc}") from exc
+    atomic_write_text(out, text + "\n")
     return out
+
+
+def read_json_file(path: Path, where: str, *, max_bytes: int = 64 * 1024 * 1024) -> Any:
+    """Parse a JSON file, every failure an :class:`ArtifactError` starting with ``where``.
+
+    Missing, unreadable, larger than ``max_bytes``, not UTF-8, not JSON, nested too
+    deeply: never a ``JSONDecodeError``, ``RecursionError`` or ``MemoryError``.
+    """
+    try:
+        if not path.is_file():
+            raise ArtifactError(f"{where} does not exist")
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise ArtifactError(f"{where} is {size} bytes, more than the {max_bytes} accepted")
+        return json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise ArtifactError(f"{where} cannot be read: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ArtifactError(f"{where} is not UTF-8 text") from exc
+    except json.JSONDecodeError as exc:
+        raise ArtifactError(f"{where} is not valid JSON: {exc}") from exc
+    except RecursionError as exc:
+        raise ArtifactError(f"{where} is nested too deeply to be a gflqr-cas file") from exc
+    except MemoryError as exc:
+        raise ArtifactError(f"{where} is too large to read") from exc
+
+
+def _optional_dict(data: dict[str, Any], key: str, where: str) -> dict[str, Any]:
+    value = data.get(key) or {}
+    if not isinstance(value, dict):
+        raise ArtifactError(f"{where}: '{key}' must be an object")
+    return value
 
 
 def _require(data: dict[str, Any], key: str, kind: type, where: str) -> Any:
@@ -130,12 +201,7 @@ def load_controller(path: str | Path, system: System | None = None) -> TrainedCo
     """
     p = Path(path)
     where = f"controller file '{p}'"
-    if not p.is_file():
-        raise ArtifactError(f"{where} does not exist")
-    try:
-        data = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ArtifactError(f"{where} is not valid JSON: {exc}") from exc
+    data = read_json_file(p, where, max_bytes=MAX_CONTROLLER_BYTES)
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
         raise ArtifactError(f"{where} is not a gflqr-cas controller (schema '{SCHEMA}' expected)")
     version = data.get("schema_version")
@@ -148,6 +214,8 @@ def load_controller(path: str | Path, system: System | None = None) -> TrainedCo
     except (TypeError, ValueError) as exc:
         raise ArtifactError(f"{where}: bad tree_shape: {exc}") from exc
     genes_raw = _require(data, "chromosome", list, where)
+    if not all(isinstance(g, int) and not isinstance(g, bool) for g in genes_raw):
+        raise ArtifactError(f"{where}: chromosome must be a list of integers")
     if len(genes_raw) != shape.n_genes:
         raise ArtifactError(
             f"{where}: chromosome has {len(genes_raw)} genes; the tree shape needs {shape.n_genes}"
@@ -181,7 +249,7 @@ def load_controller(path: str | Path, system: System | None = None) -> TrainedCo
         params=params,
         config=cfg,
         model=model,
-        training=data.get("training", {}) or {},
+        training=_optional_dict(data, "training", where),
     )
     if system is not None:
         check_compatible(ctrl, system, where)
@@ -198,7 +266,12 @@ def check_compatible(ctrl: TrainedController, system: System, where: str = "cont
             f"({mine['urdf_sha256'][:12]}...)"
         )
     for key in ("tau_max", "gravity"):
-        if not np.allclose(ctrl.model.get(key, []), mine[key]):
+        try:
+            theirs = np.asarray(ctrl.model.get(key, []), dtype=float)
+            same = theirs.shape == np.shape(mine[key]) and bool(np.allclose(theirs, mine[key]))
+        except (TypeError, ValueError):
+            same = False
+        if not same:
             raise ArtifactError(
                 f"{where} was trained with {key} = {ctrl.model.get(key)}, not {mine[key]}"
             )

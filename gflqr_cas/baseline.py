@@ -13,7 +13,6 @@ from __future__ import annotations
 import csv
 import itertools
 import json
-import os
 import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -139,8 +138,10 @@ class Baseline:
 
     def write_csv(self, path: str | Path) -> Path:
         """The table as CSV: case, q1..q4, Ts, IAC1, IAC2, J, success."""
+        from .files import atomic_writer
+
         out = Path(path)
-        with out.open("w", newline="") as fh:
+        with atomic_writer(out, "w") as fh:
             w = csv.writer(fh)
             w.writerow(
                 ["case", "label", "q1", "q2", "q3", "q4", "Ts", "IAC1", "IAC2", "J", "success"]
@@ -446,7 +447,9 @@ def compute_baseline(
     key = baseline_key(system, cases, settings)
     path = cache_dir() / "baseline" / f"{key}.json"
     if cache and path.is_file():
-        return Baseline.from_json(json.loads(path.read_text()))
+        cached = _read_cached(path)
+        if cached is not None:
+            return cached
     if cache:
         shipped = shipped_baseline()
         if shipped is not None and shipped.key == key:
@@ -465,8 +468,18 @@ def compute_baseline(
         key=key,
     )
     if cache:
+        from .files import atomic_write_text
+
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(base.to_json()))
-        os.replace(tmp, path)
+        atomic_write_text(path, json.dumps(base.to_json()))
     return base
+
+
+def _read_cached(path: Path) -> Baseline | None:
+    """A cached baseline, or ``None`` when the file is damaged (it is then recomputed)."""
+    try:
+        base = Baseline.from_json(json.loads(path.read_bytes().decode("utf-8")))
+    except (OSError, ValueError, KeyError, TypeError, RecursionError, AttributeError):
+        return None
+    # The file's name is its key: a renamed or stale file is not this baseline.
+    return base if base.key == path.stem else None

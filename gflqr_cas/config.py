@@ -112,10 +112,33 @@ _SECTIONS: dict[str, type] = {
     "lqr": LqrConfig,
     "cases": CasesConfig,
 }
+#: Tables read by other layers of the toolkit (``[train]``: the training job).
+OTHER_SECTIONS = frozenset({"train"})
+#: Largest config file read (a real one is a few hundred bytes).
+MAX_CONFIG_BYTES = 1 << 20
+#: Bounds that keep a run finite and meaningful (docs/conventions.md §2).
+MAX_DT = 0.1
+MAX_STEPS = 1_000_000
+MAX_TOL = 1.0
+LOG10_LIMIT = 12.0
+
+
+def _number(where: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} must be a number, got {value!r}")
+    return float(value)
+
+
+def _numbers(where: str, value: Any, n: int | None = None) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{where} must be a list of numbers, got {value!r}")
+    if n is not None and len(value) != n:
+        raise ConfigError(f"{where} must have {n} numbers, got {len(value)}: {list(value)!r}")
+    return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
 
 
 def _coerce(section: str, name: str, value: Any, default: Any) -> Any:
-    """Convert TOML values to the dataclass field's type (lists to tuples)."""
+    """Convert TOML values to the dataclass field's type (lists to tuples), checking types."""
     where = f"[{section}] {name}"
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -126,22 +149,37 @@ def _coerce(section: str, name: str, value: Any, default: Any) -> Any:
             raise ConfigError(f"{where} must be an integer, got {value!r}")
         return value
     if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
-    if isinstance(value, list):
-        return tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        return _number(where, value)
+    if isinstance(default, str) or (section, name) == ("plant", "urdf"):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    if (section, name) == ("plant", "gravity"):
+        return _numbers(where, value, 3)
+    if (section, name) == ("plant", "tau_max"):
+        return _numbers(where, value)
+    if (section, name) == ("cases", "starts"):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} must be a list of [theta1, theta2] pairs, got {value!r}")
+        return tuple(_numbers(f"{where}[{i}]", v, 2) for i, v in enumerate(value))
+    if isinstance(default, tuple):
+        return _numbers(where, value)
     return value
 
 
 def config_from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     """Build a :class:`Config` from nested dicts, refusing unknown sections and keys."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"settings must be a table of sections, got {type(data).__name__}")
     cfg = base or Config()
     for section, values in data.items():
-        if section not in _SECTIONS:
+        if section in OTHER_SECTIONS:
             continue  # other tools' tables (e.g. [train]) are read by their own layers
+        if section not in _SECTIONS:
+            known = ", ".join(sorted({*_SECTIONS, *OTHER_SECTIONS}))
+            raise ConfigError(f"unknown section [{section}]; known: {known}")
         if not isinstance(values, dict):
-            raise ConfigError(f"[{section}] must be a table")
+            raise ConfigError(f"[{section}] must be a table, got {values!r}")
         current = getattr(cfg, section)
         known = {f.name for f in fields(current)}
         updates = {}
@@ -164,24 +202,84 @@ def load_config(path: str | Path | None) -> Config:
     if not p.is_file():
         raise ConfigError(f"config file '{p}' does not exist")
     try:
-        data = tomllib.loads(p.read_text())
+        if p.stat().st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"config file '{p}' is larger than {MAX_CONFIG_BYTES} bytes")
+        data = tomllib.loads(p.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file '{p}' is not UTF-8 text: {exc.reason}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file '{p}' is not valid TOML: {exc}") from exc
-    return config_from_dict(data)
+    except RecursionError as exc:
+        raise ConfigError(f"config file '{p}' is nested too deeply") from exc
+    except OSError as exc:
+        raise ConfigError(f"config file '{p}' cannot be read: {exc.strerror}") from exc
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"config file '{p}': {exc}") from exc
+
+
+def _finite_fields(cfg: Config) -> None:
+    """Every float setting (and every number in a tuple setting) must be finite."""
+    for section in _SECTIONS:
+        sub = getattr(cfg, section)
+        for f in fields(sub):
+            value = getattr(sub, f.name)
+            flat = value if isinstance(value, tuple) else (value,)
+            flat = tuple(v for item in flat for v in (item if isinstance(item, tuple) else (item,)))
+            for v in flat:
+                if isinstance(v, float) and not math.isfinite(v):
+                    raise ConfigError(f"[{section}] {f.name} must be finite, got {value!r}")
 
 
 def validate(cfg: Config) -> None:
-    """Check ranges that would otherwise fail deep inside the numerics."""
+    """Check ranges that would otherwise fail deep inside the numerics (or silently).
+
+    Raises :class:`ConfigError` naming the setting and its value.
+    """
+    _finite_fields(cfg)
     s = cfg.sim
-    if not (s.dt > 0 and s.t_max > 0 and s.tol > 0):
-        raise ConfigError(f"[sim] dt, t_max and tol must be positive, got {s}")
-    if cfg.lqr.r <= 0:
-        raise ConfigError(f"[lqr] r must be positive, got {cfg.lqr.r}")
-    if cfg.lqr.linearize not in ("target", "state"):
-        raise ConfigError(f"[lqr] linearize must be 'target' or 'state', got {cfg.lqr.linearize!r}")
-    if cfg.lqr.warm_iterations < 0:
-        raise ConfigError(f"[lqr] warm_iterations must be >= 0, got {cfg.lqr.warm_iterations}")
-    if not cfg.lqr.q_log10_min < cfg.lqr.q_log10_max:
-        raise ConfigError("[lqr] q_log10_min must be below q_log10_max")
-    if len(cfg.plant.gravity) != 3:
-        raise ConfigError(f"[plant] gravity must have 3 components, got {cfg.plant.gravity}")
+    for name in ("dt", "t_max", "tol"):
+        if not getattr(s, name) > 0:
+            raise ConfigError(f"[sim] {name} must be positive, got {getattr(s, name)!r}")
+    if s.dt > MAX_DT:
+        raise ConfigError(f"[sim] dt must be at most {MAX_DT} s (RK4 step), got {s.dt!r}")
+    if s.dt > s.t_max:
+        raise ConfigError(f"[sim] dt = {s.dt!r} must not exceed t_max = {s.t_max!r}")
+    if s.t_max / s.dt > MAX_STEPS:
+        raise ConfigError(
+            f"[sim] t_max = {s.t_max!r} with dt = {s.dt!r} is more than {MAX_STEPS} steps"
+        )
+    if s.tol > MAX_TOL:
+        raise ConfigError(
+            f"[sim] tol must be at most {MAX_TOL} (a wider band counts unsettled runs "
+            f"as settled), got {s.tol!r}"
+        )
+    lq = cfg.lqr
+    for name in ("r", "care_tol"):
+        if not getattr(lq, name) > 0:
+            raise ConfigError(f"[lqr] {name} must be positive, got {getattr(lq, name)!r}")
+    if lq.linearize not in ("target", "state"):
+        raise ConfigError(f"[lqr] linearize must be 'target' or 'state', got {lq.linearize!r}")
+    if not 0 <= lq.warm_iterations <= 1000:
+        raise ConfigError(f"[lqr] warm_iterations must be in 0..1000, got {lq.warm_iterations}")
+    for name in ("q_log10_min", "q_log10_max"):
+        if abs(getattr(lq, name)) > LOG10_LIMIT:
+            raise ConfigError(
+                f"[lqr] {name} must be within ±{LOG10_LIMIT:g}, got {getattr(lq, name)!r}"
+            )
+    if not lq.q_log10_min < lq.q_log10_max:
+        raise ConfigError(
+            f"[lqr] q_log10_min = {lq.q_log10_min!r} must be below q_log10_max = {lq.q_log10_max!r}"
+        )
+    p = cfg.plant
+    if len(p.gravity) != 3:
+        raise ConfigError(f"[plant] gravity must have 3 components, got {p.gravity!r}")
+    if p.tau_max is not None and not all(v > 0 for v in p.tau_max):
+        raise ConfigError(f"[plant] tau_max must be positive, got {p.tau_max!r}")
+    c = cfg.cases
+    if not c.starts or any(len(st) != 2 for st in c.starts):
+        raise ConfigError(f"[cases] starts must be a non-empty list of pairs, got {c.starts!r}")
+    for name in ("theta1_targets", "theta2_targets"):
+        if not getattr(c, name):
+            raise ConfigError(f"[cases] {name} must not be empty")

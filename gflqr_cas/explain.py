@@ -512,7 +512,9 @@ def write_trace(tr: Trace, shape: TreeShape, path: str | Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     names = [f"bid{i + 1}" for i in range(shape.n_joints)] + [f"q{j + 1}" for j in range(shape.n_q)]
     deg = np.degrees(tr.states)
-    with out.open("w", newline="", encoding="utf-8") as fh:
+    from .files import atomic_writer
+
+    with atomic_writer(out, "w") as fh:
         w = csv.writer(fh)
         w.writerow(trace_columns(shape))
         for k in range(tr.steps):

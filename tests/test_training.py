@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -78,18 +77,34 @@ def test_three_plus_resume_three_equals_six(straight, tmp_path, monkeypatch) -> 
     assert _history(run) == straight
 
 
-def test_killed_run_resumes(straight, tmp_path) -> None:
-    """SIGTERM mid-run leaves a valid checkpoint; resuming completes the same run.
+# Runs `gflqr-cas train` with the checkpoint writer wrapped: once generation K is on
+# disk it prints READY and sleeps, so the test's SIGTERM lands at a known generation
+# instead of racing a fast run.
+_PAUSED_TRAIN = """
+import sys, time
+import gflqr_cas.training as training
+from gflqr_cas.cli import main
+K = int(sys.argv[1])
+original = training.save_checkpoint
+def save(state, run_dir, settings=None):
+    original(state, run_dir, settings)
+    if state.generation == K:
+        print("\\nREADY", flush=True)
+        time.sleep(300)
+training.save_checkpoint = save
+sys.exit(main(sys.argv[2:]))
+"""
 
-    The run is long (40 generations of a few milliseconds each) so that the signal,
-    sent once generation 2 is on disk, always lands before the end.
-    """
-    total = 40
+
+def test_killed_run_resumes(straight, tmp_path) -> None:
+    """SIGTERM mid-run leaves a valid checkpoint; resuming completes the same run."""
+    total, at = 12, 4
     run = tmp_path / "killed"
     cmd = [
         sys.executable,
-        "-m",
-        "gflqr_cas.cli",
+        "-c",
+        _PAUSED_TRAIN,
+        str(at),
         "train",
         *SMALL,
         "--generations",
@@ -99,21 +114,22 @@ def test_killed_run_resumes(straight, tmp_path) -> None:
         "--out",
         str(run),
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if (run / "history.csv").is_file() and len(_history(run)) >= 3:
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    seen = []
+    for line in proc.stdout:
+        seen.append(line)
+        if line.rstrip().endswith("READY"):  # after a progress bar's carriage return
             break
-        time.sleep(0.01)
     else:
-        proc.kill()
-        pytest.fail("the training run never reached generation 2")
+        proc.wait(timeout=60)
+        pytest.fail(f"the run never reached generation {at}:\n{''.join(seen)}")
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 130, out.decode()
-    assert b"resume with" in out
-    done = len(_history(run)) - 1
-    assert done < total
+    assert proc.returncode == 130, "".join(seen) + out
+    assert "resume with" in out
+    assert f"interrupted at generation {at}/{total}" in out
+    assert len(_history(run)) - 1 == at
     assert main(["train", "--resume", str(run)]) == 0
     resumed = _history(run)
     assert len(resumed) == total + 1
