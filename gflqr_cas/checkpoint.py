@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import json
 import math
 import typing
@@ -188,7 +187,7 @@ def _read_array(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> np.nd
         if math.prod(shape) * dtype.itemsize > info.file_size:
             raise ArtifactError(f"{where}: member '{info.filename}' is truncated or inconsistent")
     with zf.open(info) as fh:
-        return np.lib.format.read_array(io.BufferedReader(fh), allow_pickle=False)  # type: ignore[arg-type]
+        return np.lib.format.read_array(fh, allow_pickle=False)
 
 
 def read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

@@ -176,8 +176,8 @@ def config_from_dict(data: dict[str, Any], base: Config | None = None) -> Config
         if section in OTHER_SECTIONS:
             continue  # other tools' tables (e.g. [train]) are read by their own layers
         if section not in _SECTIONS:
-            known = ", ".join(sorted({*_SECTIONS, *OTHER_SECTIONS}))
-            raise ConfigError(f"unknown section [{section}]; known: {known}")
+            names = ", ".join(sorted({*_SECTIONS, *OTHER_SECTIONS}))
+            raise ConfigError(f"unknown section [{section}]; known: {names}")
         if not isinstance(values, dict):
             raise ConfigError(f"[{section}] must be a table, got {values!r}")
         current = getattr(cfg, section)

@@ -10,8 +10,7 @@ chunk, and merged into one columnar file at the end.
 
 from __future__ import annotations
 
-import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -99,59 +98,66 @@ def run_study(
     *,
     map: Callable[..., Iterable[BatchResult]] | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> dict[str, np.ndarray]:
-    """Run (or resume) a study; returns the merged columns.
+    study: str | None = None,
+) -> Mapping[str, np.ndarray]:
+    """Run (or resume) a study; returns the merged columns (read on first access).
 
     ``gflqr`` is the GF-LQR engine with its tree parameter vector; ``lqr`` the
     static-LQR engine (``ctrl = q``) with the per-case optimal weights ``(n_cases, 4)``.
+    ``study`` is the id in the chunk names (:class:`gflqr_cas.rundir.StudyDirectory`
+    gives one; by default a digest of ``settings``). Chunks are named, written and
+    checked by :mod:`gflqr_cas.study_files`.
     """
+    from . import study_files as sf
+
     chunk_dir = out_dir / "chunks"
     chunk_dir.mkdir(parents=True, exist_ok=True)
+    sid = study or sf.study_id(settings)
+    sf.write_manifest(chunk_dir, sid, settings, [c.index for c in cases])
     n = settings.draws_per_case
-    starts = list(range(0, n, settings.chunk_draws))
-    total = len(cases) * len(starts)
+    by_index = {c.index: c for c in cases}
+    todo = sf.plan(sid, list(by_index), n, settings.chunk_draws)
+    total = len(todo)
     done = 0
-    for case in cases:
-        for lo in starts:
-            path = chunk_dir / f"case{case.index:03d}_draw{lo:07d}.npz"
-            if not path.is_file():
-                hi = min(lo + settings.chunk_draws, n)
-                draws = draws_for_case(case.index, n, settings.spread, settings.seed)[lo:hi]
-                k = len(draws)
-                cols: list[dict[str, np.ndarray]] = []
-                for ctrl_id, (eng, params) in enumerate((gflqr, lqr)):
-                    ctrl = params if params.ndim == 1 else params[case.index]
-                    res = eng.run(
-                        np.tile(case.x0, (k, 1)),
-                        np.tile(case.xstar, (k, 1)),
-                        np.tile(ctrl, (k, 1)),
-                        draws,
-                        map=map,
-                        # chunks small enough to keep every core busy on one case's draws
-                        chunk=max(64, -(-k // (2 * eng.threads))),
-                    )
-                    cols.append(_rows(case, lo, draws, ctrl_id, res))
-                merged = {c: np.concatenate([part[c] for part in cols]) for c in COLUMNS}
-                tmp = path.with_suffix(".tmp.npz")
-                np.savez(tmp, **merged)  # type: ignore[arg-type]
-                os.replace(tmp, path)
-            done += 1
-            if progress:
-                progress(done, total)
+    for chunk in todo:
+        case, lo, hi = by_index[chunk.case], chunk.lo, chunk.hi
+        path = chunk_dir / chunk.name
+        # A chunk that is there but damaged is not finished: it is run again.
+        if not sf.chunk_is_good(chunk_dir, chunk):
+            draws = draws_for_case(case.index, n, settings.spread, settings.seed)[lo:hi]
+            k = len(draws)
+            cols: list[dict[str, np.ndarray]] = []
+            for ctrl_id, (eng, params) in enumerate((gflqr, lqr)):
+                ctrl = params if params.ndim == 1 else params[case.index]
+                res = eng.run(
+                    np.tile(case.x0, (k, 1)),
+                    np.tile(case.xstar, (k, 1)),
+                    np.tile(ctrl, (k, 1)),
+                    draws,
+                    map=map,
+                    # chunks small enough to keep every core busy on one case's draws
+                    chunk=max(64, -(-k // (2 * eng.threads))),
+                )
+                cols.append(_rows(case, lo, draws, ctrl_id, res))
+            merged = {c: np.concatenate([part[c] for part in cols]) for c in COLUMNS}
+            sf.write_chunk(path, merged)
+        done += 1
+        if progress:
+            progress(done, total)
     return merge_chunks(out_dir)
 
 
-def merge_chunks(out_dir: Path) -> dict[str, np.ndarray]:
-    """Concatenate every chunk into ``runs.npz`` (one array per column) and return it."""
-    files = sorted((out_dir / "chunks").glob("case*_draw*.npz"))
-    parts = [dict(np.load(f)) for f in files]
-    if not parts:
-        raise FileNotFoundError(f"no robustness chunks under '{out_dir}'")
-    table = {c: np.concatenate([p[c] for p in parts]) for c in COLUMNS}
-    tmp = out_dir / "runs.tmp.npz"
-    np.savez_compressed(tmp, **table)  # type: ignore[arg-type]
-    os.replace(tmp, out_dir / "runs.npz")
-    return table
+def merge_chunks(out_dir: Path) -> Mapping[str, np.ndarray]:
+    """Check the study's chunks and stream them into ``runs.npz``; return its columns.
+
+    Only the chunks named in ``chunks/manifest.json`` count; a missing or damaged one
+    is an :class:`~gflqr_cas.errors.ArtifactError` naming it. An up-to-date
+    ``runs.npz`` is reused, not rewritten. Columns are read on first access. To
+    only read a study (figures, report), use :func:`gflqr_cas.study_files.read_study`.
+    """
+    from .study_files import merge
+
+    return merge(out_dir)
 
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
@@ -166,7 +172,7 @@ def _describe(values: np.ndarray) -> dict[str, float]:
     return out
 
 
-def statistics(table: dict[str, np.ndarray]) -> dict[str, Any]:
+def statistics(table: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """Success rates (overall and per case) and, over runs both controllers finish,
     the distributions of settling time, IAC and control variance per controller."""
     ctrl = table["controller"]

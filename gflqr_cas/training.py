@@ -529,9 +529,9 @@ def _check_state(
             "rates": (isl.rates.shape, (pop,)),
             "op_prob": (isl.op_prob.shape, (len(OPERATORS),)),
         }
-        for name, (have, want) in sizes.items():
-            if have != want:
-                raise ArtifactError(f"{where}: island {i} {name} has shape {have}, not {want}")
+        for field_name, (got, need) in sizes.items():
+            if got != need:
+                raise ArtifactError(f"{where}: island {i} {field_name} has shape {got}, not {need}")
         if isl.genes.dtype.kind not in "iu" or (
             card is not None and (isl.genes.min() < 0 or np.any(isl.genes >= card))
         ):
