@@ -150,6 +150,8 @@ def _coerce(section: str, name: str, value: Any, default: Any) -> Any:
         return value
     if isinstance(default, float):
         return _number(where, value)
+    if value is None and (section, name) in (("plant", "urdf"), ("plant", "tau_max")):
+        return None  # JSON null (a saved config): the default
     if isinstance(default, str) or (section, name) == ("plant", "urdf"):
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
