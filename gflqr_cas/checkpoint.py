@@ -167,7 +167,7 @@ def save(
     }
     body = json.dumps(meta, sort_keys=True, allow_nan=False, default=str).encode()
     meta["sha256"] = _digest(body, arrays)
-    with atomic_writer(path, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_STORED) as zf:
+    with atomic_writer(path, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
         zf.writestr(STATE_MEMBER, json.dumps(meta, sort_keys=True, allow_nan=False, default=str))
         for name, arr in arrays.items():
             with zf.open(name + ".npy", "w") as member:

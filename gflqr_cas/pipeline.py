@@ -134,7 +134,7 @@ def run_train_command(
     else:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         run_dir = Path(out_dir) if out_dir else Path("runs") / f"train-{stamp}"
-        if (run_dir / "checkpoint.pkl").exists():
+        if any((run_dir / n).exists() for n in ("checkpoint.npz", "checkpoint.pkl")):
             raise ConfigError(
                 f"'{run_dir}' already holds a run; use --resume {run_dir} to continue it"
             )

@@ -608,9 +608,15 @@ def load_checkpoint(
         if isinstance(exc, ArtifactError):
             raise
         raise ArtifactError(f"checkpoint '{path}' is malformed: {type(exc).__name__}") from exc
-    rows = [
-        r for r in _read_history_rows(history_path) if r.get("generation", -1) <= state.generation
-    ]
+    all_rows = _read_history_rows(history_path)
+    rows = [r for r in all_rows if r.get("generation", -1) <= state.generation]
+    # A kill between the history append and the checkpoint leaves one row past it;
+    # more means the checkpoint was replaced by an older one.
+    if len(all_rows) - len(rows) > 1:
+        raise ArtifactError(
+            f"'{history_path}' runs {len(all_rows) - len(rows)} generations past checkpoint "
+            f"'{path}' (generation {state.generation}): the checkpoint is older than its run"
+        )
     if [int(r["generation"]) for r in rows] != list(range(state.generation + 1)):
         raise ArtifactError(
             f"'{history_path}' does not hold generations 0 to {state.generation} of the checkpoint"
