@@ -640,7 +640,7 @@ def write_history(state: GAState, run_dir: Path) -> Path:
     from .files import atomic_write_text
 
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(state.history[0].keys()), lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=list(state.history[0].keys()))
     w.writeheader()
     for row in state.history:
         w.writerow(_format_row(row))
@@ -661,7 +661,7 @@ def append_history(state: GAState, run_dir: Path) -> Path:
     path = run_dir / HISTORY
     buf = io.StringIO()
     row = state.history[-1]
-    csv.DictWriter(buf, fieldnames=list(row.keys()), lineterminator="\n").writerow(_format_row(row))
+    csv.DictWriter(buf, fieldnames=list(row.keys())).writerow(_format_row(row))
     try:
         fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_NOFOLLOW | os.O_CLOEXEC)
     except OSError as exc:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import csv
 import itertools
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -223,3 +225,182 @@ def test_resume_of_a_run_that_predates_symmetry(tmp_path) -> None:
     (run / "config.json").write_text(json.dumps(meta))
     assert main(["train", "--resume", str(run), "--generations", "3"]) == 0
     assert _history(run) == _history(ref)
+
+
+# -- checkpoint format and run directories ------------------------------------------
+
+
+def _toy_ga(islands: int = 2, pop: int = 6):
+    """A GA on a cheap separable score (no engine): enough to exercise every state field."""
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.training import GASettings, GeneticAlgorithm
+
+    shape = TreeShape()
+
+    def score(genes: np.ndarray) -> np.ndarray:
+        return np.abs(np.atleast_2d(genes) - 1).sum(axis=1).astype(float) + 1.0
+
+    settings = GASettings(pop_size=pop, islands=islands, generations=10, seed=3, symmetry="odd")
+    return GeneticAlgorithm(shape, settings, score), settings
+
+
+def _states_equal(a, b) -> None:
+    import dataclasses
+
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "history":
+            continue
+        if f.name == "islands":
+            for ia, ib in zip(x, y, strict=True):
+                _states_equal(ia, ib)
+        elif isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and np.array_equal(x, y), f.name
+        else:
+            assert x == y, f.name
+
+
+def _start(tmp_path: Path, steps: int = 3):
+    from gflqr_cas.training import append_history, save_checkpoint, write_history
+
+    ga, _ = _toy_ga()
+    state = ga.initial_state()
+    write_history(state, tmp_path)
+    for _ in range(steps):
+        state = ga.step(state)
+        append_history(state, tmp_path)
+    save_checkpoint(state, tmp_path, {"run": "toy"})
+    return ga, state
+
+
+def test_checkpoint_round_trip_continues_bit_identically(tmp_path) -> None:
+    from gflqr_cas.training import load_checkpoint
+
+    ga, state = _start(tmp_path)
+    loaded = load_checkpoint(tmp_path, {"run": "toy"}, shape=(2, 6, ga.n_genes))
+    _states_equal(state, loaded)
+    assert [r["generation"] for r in loaded.history] == [0.0, 1.0, 2.0, 3.0]
+    # Both go on identically (the RNG states, rates and adaptation all came back).
+    for _ in range(3):
+        state, loaded = ga.step(state), ga.step(loaded)
+    _states_equal(state, loaded)
+    # Nothing in the file can run code: no pickle in any member.
+    import zipfile
+
+    with zipfile.ZipFile(tmp_path / "checkpoint.npz") as zf:
+        names = zf.namelist()
+        assert "state.json" in names and all(n.endswith(".npy") or n == "state.json" for n in names)
+        meta = json.loads(zf.read("state.json"))
+    assert meta["settings"] == {"run": "toy"} and len(meta["sha256"]) == 64
+    assert "history" not in meta["fields"]
+
+
+def test_checkpoint_refuses_other_settings_shapes_and_edits(tmp_path) -> None:
+    from gflqr_cas import checkpoint
+    from gflqr_cas.errors import ArtifactError
+    from gflqr_cas.training import load_checkpoint
+
+    ga, state = _start(tmp_path)
+    with pytest.raises(ArtifactError, match=r"other settings: run \(checkpoint: 'toy', run: 'x'\)"):
+        load_checkpoint(tmp_path, {"run": "x"})
+    with pytest.raises(ArtifactError, match="islands = 2; the run has 4"):
+        load_checkpoint(tmp_path, shape=(4, 6, ga.n_genes))
+    with pytest.raises(ArtifactError, match="pop_size = 6; the run has 8"):
+        load_checkpoint(tmp_path, shape=(2, 8, ga.n_genes))
+    # Edited JSON without a new checksum.
+    path = tmp_path / "checkpoint.npz"
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        members = {n: zf.read(n) for n in zf.namelist()}
+    meta = json.loads(members["state.json"])
+    meta["fields"]["generation"] = 1
+    members["state.json"] = json.dumps(meta).encode()
+    with zipfile.ZipFile(path, "w") as zf:
+        for n, data in members.items():
+            zf.writestr(n, data)
+    with pytest.raises(ArtifactError, match="SHA-256"):
+        load_checkpoint(tmp_path)
+    # A consistent checksum but genes out of range.
+    state.islands[0].genes[0, 0] = 10_000
+    checkpoint.save(path, state, {"run": "toy"}, exclude=frozenset({"history"}))
+    with pytest.raises(ArtifactError, match="genes out of range"):
+        load_checkpoint(tmp_path, cardinality=ga.card)
+    path.write_bytes(b"PK\x03\x04 not really")
+    with pytest.raises(ArtifactError, match="damaged"):
+        load_checkpoint(tmp_path)
+
+
+def test_history_is_appended_and_truncated_to_the_checkpoint(tmp_path) -> None:
+    from gflqr_cas.errors import ArtifactError
+    from gflqr_cas.training import append_history, load_checkpoint, write_history
+
+    ga, state = _start(tmp_path)
+    hist = tmp_path / "history.csv"
+    size = hist.stat().st_size
+    # A kill after the append but before the checkpoint: one row past it, and a
+    # half-written line after that.
+    nxt = ga.step(state)
+    append_history(nxt, tmp_path)
+    assert hist.stat().st_size > size
+    with hist.open("a") as fh:
+        fh.write("5,1.0,")
+    loaded = load_checkpoint(tmp_path)
+    assert loaded.generation == 3 and len(loaded.history) == 4
+    write_history(loaded, tmp_path)  # what a resume does: drop the rows past it
+    assert len(_history(tmp_path)) == 4
+    # Two rows past the checkpoint: it was replaced by an older one.
+    nxt = ga.step(loaded)
+    append_history(nxt, tmp_path)
+    append_history(ga.step(nxt), tmp_path)
+    with pytest.raises(ArtifactError, match="older than its run"):
+        load_checkpoint(tmp_path)
+
+
+def test_resume_run_refuses_changes_and_names_them(straight_run, tmp_path) -> None:
+    import shutil
+
+    from gflqr_cas.config import Config, PlantConfig
+    from gflqr_cas.errors import ArtifactError, ConfigError
+    from gflqr_cas.rundir import create_run, resume_run
+
+    run = tmp_path / "run"
+    shutil.copytree(straight_run, run)
+    before = (run / "config.json").read_bytes()
+    cases = [
+        ({"seed": 3}, "seed 5 (asked: 3)"),
+        ({"islands": 3}, "islands 2 (asked: 3)"),
+        ({"symmetry": "none"}, "symmetry"),
+        ({"preset": "paper"}, "preset"),
+        ({"n_cases": 5}, "n_cases 3 (asked: 5)"),
+        ({"baseline_generations": 9}, "baseline_generations 3 (asked: 9)"),
+        ({"plant.tau_max": (5.0, 5.0)}, "[plant] tau_max None (asked: (5.0, 5.0))"),
+        ({"plant.gravity": (0.0, -9.81, 0.0)}, "[plant] gravity"),
+        ({"generations": 4}, "already at generation 6; --generations 4 is below it"),
+    ]
+    for requested, message in cases:
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            resume_run(run, requested=requested)
+    other = Config(plant=PlantConfig(gravity=(0.0, 0.0, -1.0)))
+    with pytest.raises(
+        ConfigError, match=re.escape("[plant] gravity (0.0, 0.0, 0.0) (asked: (0.0, 0.0, -1.0))")
+    ):
+        resume_run(run, config=other)
+    assert (run / "config.json").read_bytes() == before
+    with resume_run(run, requested={"generations": 8, "seed": 5}) as opened:
+        assert opened.generation == 6 and opened.settings.generations == 8
+        assert opened.n_cases == 3 and opened.baseline_generations == 3
+        assert opened.baseline() is not None
+        # The lock: no second holder while it is open.
+        with pytest.raises(ArtifactError, match="in use by another gflqr-cas process"):
+            resume_run(run)
+    assert json.loads((run / "config.json").read_text())["ga"]["generations"] == 8
+    with pytest.raises(ConfigError, match="already holds a run"):
+        create_run(run, settings=opened.settings, config=opened.config)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ArtifactError, match="exists and is not a folder"):
+        create_run(tmp_path / "file", settings=opened.settings, config=opened.config)
+    with create_run(
+        tmp_path / "new" / "run", settings=opened.settings, config=opened.config
+    ) as new:
+        assert json.loads((new.path / "config.json").read_text())["ga"]["seed"] == 5
