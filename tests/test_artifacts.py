@@ -248,3 +248,84 @@ def test_controller_for_other_settings_refused_by_a_system_built_from_them(
     path = save_controller(ctrl, tmp_path / "c.json")
     with pytest.raises(ArtifactError, match=r"\[sim\] SimConfig\(dt=0\.0167"):
         load_controller(path, other)
+
+
+# ---------------------------------------------------------------------------
+# Portable metadata, hostile files, writes that never go through a link
+# ---------------------------------------------------------------------------
+
+
+def test_portable_metadata_strips_machine_paths() -> None:
+    from gflqr_cas.artifacts import portable_metadata
+
+    meta = {
+        "polish": {"from": "/home/alice/runs/t1/best_controller.json", "seed": 0},
+        "runs": ["C:\\Users\\bob\\run\\c.json", "~/x/y.json", "relative/z.json"],
+        "note": "trained on a laptop",
+        "share": "\\\\server\\share\\c.json",
+    }
+    out = portable_metadata(meta)
+    assert out == {
+        "polish": {"from": "best_controller.json", "seed": 0},
+        "runs": ["c.json", "y.json", "relative/z.json"],
+        "note": "trained on a laptop",
+        "share": "c.json",
+    }
+    assert meta["polish"]["from"].startswith("/home")  # the input is not modified
+
+
+def test_saved_controller_carries_no_machine_path(tmp_path: Path, ctrl: TrainedController) -> None:
+    training = {**ctrl.training, "polish": {"from": str(tmp_path / "deep" / "c.json")}}
+    out = save_controller(replace(ctrl, training=training), tmp_path / "p.json")
+    text = out.read_text()
+    assert str(tmp_path) not in text
+    assert load_controller(out).training["polish"]["from"] == "c.json"
+
+
+def test_save_refuses_links_and_devices(tmp_path: Path, ctrl: TrainedController) -> None:
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    link = tmp_path / "c.json"
+    link.symlink_to(victim)
+    with pytest.raises(ArtifactError, match="symbolic link"):
+        save_controller(ctrl, link)
+    with pytest.raises(ArtifactError, match="not a regular file"):
+        save_controller(ctrl, "/dev/null")
+    assert victim.read_text() == "keep"
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"\xff\xfe{}", "is not UTF-8 text"),
+        (b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
+        (b"{}" + b" " * (9 * 1024 * 1024), "more than the"),
+    ],
+    ids=["non-utf8", "deep", "huge"],
+)
+def test_hostile_files_are_artifact_errors(tmp_path: Path, content: bytes, message: str) -> None:
+    p = tmp_path / "c.json"
+    p.write_bytes(content)
+    with pytest.raises(ArtifactError, match=message):
+        load_controller(p)
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda d: d["settings"]["lqr"].update(r=float("nan")), r"\[lqr\] r must be finite"),
+        (lambda d: d["settings"]["sim"].update(tol="x"), r"\[sim\] tol must be a number"),
+        (lambda d: d.update(chromosome=["1"] * 3), "chromosome must be a list of integers"),
+        (lambda d: d.update(training=[1, 2]), "'training' must be an object"),
+    ],
+    ids=["r-nan", "tol-text", "genes-text", "training-list"],
+)
+def test_wrong_values_and_types_are_refused(saved: Path, edit: Callable, message: str) -> None:
+    with pytest.raises(ArtifactError, match=message):
+        load_controller(_edit(saved, edit))
+
+
+def test_wrong_model_types_are_a_clean_refusal(saved: Path, system: System) -> None:
+    path = _edit(saved, lambda d: d["model"].update(tau_max="abc"))
+    with pytest.raises(ArtifactError, match="trained with tau_max = abc"):
+        load_controller(path, system)
