@@ -95,6 +95,11 @@ def _decode(tp: Any, data: Any, arrays: Mapping[str, np.ndarray], where: str) ->
         if not isinstance(data, list):
             raise ArtifactError(f"{where}: expected a list")
         args = typing.get_args(tp)
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            # A fixed-layout tuple such as Python random's state, (int, tuple, None).
+            if len(args) != len(data):
+                raise ArtifactError(f"{where}: expected {len(args)} items, got {len(data)}")
+            return tuple(_decode(t, v, arrays, where) for t, v in zip(args, data, strict=True))
         inner = args[0] if args else Any
         items = [_decode(inner, v, arrays, where) for v in data]
         return tuple(items) if origin is tuple else items

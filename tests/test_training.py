@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import itertools
 import json
 import os
@@ -404,3 +405,31 @@ def test_resume_run_refuses_changes_and_names_them(straight_run, tmp_path) -> No
         tmp_path / "new" / "run", settings=opened.settings, config=opened.config
     ) as new:
         assert json.loads((new.path / "config.json").read_text())["ga"]["seed"] == 5
+
+
+@dataclasses.dataclass
+class _NewSearchState:
+    """A state another search might add: Python random's state, arrays, non-finite floats."""
+
+    py_random: tuple[int, tuple[int, ...], float | None]
+    sigma: np.ndarray
+    rows: list[np.ndarray]
+    ref: float = float("inf")
+
+
+def test_checkpoint_codec_is_generic_over_fields(tmp_path) -> None:
+    import random
+
+    from gflqr_cas import checkpoint
+
+    rng = random.Random(11)
+    rng.random()
+    state = _NewSearchState(rng.getstate(), np.eye(3, dtype=np.float32), [np.arange(4)] * 2)
+    checkpoint.save(tmp_path / "c.npz", state, {"k": 1})
+    back, meta = checkpoint.load(tmp_path / "c.npz", _NewSearchState, {"k": 1})
+    again = random.Random()
+    again.setstate(back.py_random)
+    assert [again.random() for _ in range(3)] == [rng.random() for _ in range(3)]
+    assert back.sigma.dtype == np.float32 and np.array_equal(back.sigma, state.sigma)
+    assert [r.tolist() for r in back.rows] == [[0, 1, 2, 3]] * 2
+    assert back.ref == float("inf") and meta["type"] == "_NewSearchState"
