@@ -39,7 +39,8 @@ from .errors import ArtifactError, ConfigError
 from .files import DirectoryLock, atomic_write_json
 from .fuzzy import TreeShape
 from .genome import Genome
-from .training import CHECKPOINT, HISTORY, LEGACY_CHECKPOINT, PRESETS, GASettings, load_checkpoint
+from .runfiles import CHECKPOINT, HISTORY, LEGACY_CHECKPOINT, load_checkpoint
+from .training import PRESETS, GASettings
 
 CONFIG = "config.json"
 BASELINE = "baseline.json"

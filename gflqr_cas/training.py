@@ -30,8 +30,6 @@ islands' children in one batch of the compiled engine, through an injectable ``m
 
 from __future__ import annotations
 
-import csv
-import os
 import random
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -47,6 +45,20 @@ from .dynamics import System
 from .engine import BatchResult, Engine
 from .fuzzy import TreeShape, decode
 from .genome import Genome, check_symmetry
+
+# The run-directory files (checkpoint, history) live in runfiles; the names stay
+# importable from here.
+from .runfiles import CHECKPOINT as CHECKPOINT
+from .runfiles import HISTORY as HISTORY
+from .runfiles import LEGACY_CHECKPOINT as LEGACY_CHECKPOINT
+from .runfiles import (
+    append_history,
+    checkpoint_settings,
+    load_checkpoint,
+    save_checkpoint,
+    write_history,
+)
+from .runfiles import dump_json as dump_json
 from .scenarios import Case, case_arrays
 
 if not hasattr(creator, "GflqrFitness"):
@@ -453,234 +465,6 @@ class GeneticAlgorithm:
         row["mean"] = float(allscores.mean())
         row["evaluations"] = float(state.evaluations)
         state.history.append(row)
-
-
-# -- run directory -------------------------------------------------------------------
-
-CHECKPOINT = "checkpoint.npz"
-#: The pickle checkpoints of earlier versions: never opened (unpickling runs code).
-LEGACY_CHECKPOINT = "checkpoint.pkl"
-HISTORY = "history.csv"
-# The history lives in the append-only history.csv, not in the checkpoint, so the
-# checkpoint's size does not grow with the generation number.
-_NOT_CHECKPOINTED = frozenset({"history"})
-_INT_COLUMNS = ("generation", "evaluations")
-
-
-def checkpoint_settings(
-    system: System, shape: TreeShape, baseline: Baseline, settings: GASettings
-) -> dict[str, Any]:
-    """Everything a GA state's meaning depends on (what a checkpoint must match).
-
-    The GA settings but the number of generations, the tree shape, the whole
-    configuration (plant, simulation, LQR, cases) and the baseline's key (which also
-    covers the subset of cases and the baseline's own settings).
-    """
-    from dataclasses import asdict
-
-    ga = {k: v for k, v in asdict(settings).items() if k != "generations"}
-    return {
-        "ga": ga,
-        "tree_shape": asdict(shape),
-        "config": system.cfg.to_dict(),
-        "baseline_key": baseline.key,
-    }
-
-
-def save_checkpoint(state: GAState, run_dir: Path, settings: dict[str, Any] | None = None) -> None:
-    """Atomic checkpoint (``.npz`` arrays + JSON, :mod:`gflqr_cas.checkpoint`).
-
-    A kill at any moment leaves the previous checkpoint or the new one. ``settings``
-    (see :func:`checkpoint_settings`) are stored with their digest and checked on load.
-    """
-    from . import checkpoint
-
-    checkpoint.save(run_dir / CHECKPOINT, state, settings or {}, exclude=_NOT_CHECKPOINTED)
-
-
-def _check_state(
-    state: GAState, path: Path, shape: tuple[int, int, int] | None, card: np.ndarray | None
-) -> None:
-    """Refuse a checkpoint whose sizes or values cannot belong to the run, naming them."""
-    from .errors import ArtifactError
-
-    where = f"checkpoint '{path}'"
-    if not isinstance(state.generation, int) or state.generation < 0:
-        raise ArtifactError(f"{where}: generation {state.generation!r} is not a count")
-    if not isinstance(state.islands, list) or not state.islands:
-        raise ArtifactError(f"{where} holds no islands")
-    n_isl = len(state.islands)
-    pops = {isl.genes.shape[0] if isl.genes.ndim == 2 else -1 for isl in state.islands}
-    n_genes = state.best_genes.shape[-1] if state.best_genes.ndim == 1 else -1
-    if shape is not None:
-        for name, have, want in zip(
-            ("islands", "pop_size", "genes"),
-            (n_isl, max(pops) if len(pops) == 1 else -1, n_genes),
-            shape,
-            strict=True,
-        ):
-            if have != want:
-                raise ArtifactError(f"{where} has {name} = {have}; the run has {want}")
-    for i, isl in enumerate(state.islands):
-        pop = len(isl.genes)
-        sizes = {
-            "genes": (isl.genes.shape, (pop, n_genes)),
-            "scores": (isl.scores.shape, (pop,)),
-            "rates": (isl.rates.shape, (pop,)),
-            "op_prob": (isl.op_prob.shape, (len(OPERATORS),)),
-        }
-        for field_name, (got, need) in sizes.items():
-            if got != need:
-                raise ArtifactError(f"{where}: island {i} {field_name} has shape {got}, not {need}")
-        if isl.genes.dtype.kind not in "iu" or (
-            card is not None and (isl.genes.min() < 0 or np.any(isl.genes >= card))
-        ):
-            raise ArtifactError(f"{where}: island {i} has genes out of range")
-        if not np.all(np.isfinite(isl.scores)) or not np.all(np.isfinite(isl.rates)):
-            raise ArtifactError(f"{where}: island {i} has non-finite scores or rates")
-
-
-def _read_history_rows(path: Path) -> list[dict[str, float]]:
-    """Rows of ``history.csv`` as floats; an unterminated last line (a kill) is dropped."""
-    from .errors import ArtifactError
-
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise ArtifactError(f"'{path}' cannot be read: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ArtifactError(f"'{path}' is not a training history (not UTF-8)") from exc
-    lines = text.splitlines(keepends=True)
-    if lines and not lines[-1].endswith("\n"):
-        lines = lines[:-1]
-    rows = list(csv.DictReader(lines))
-    try:
-        return [{k: float(v) for k, v in row.items()} for row in rows]
-    except (TypeError, ValueError) as exc:
-        raise ArtifactError(f"'{path}' is not a training history: {exc}") from exc
-
-
-def load_checkpoint(
-    run_dir: Path,
-    settings: dict[str, Any] | None = None,
-    *,
-    shape: tuple[int, int, int] | None = None,
-    cardinality: np.ndarray | None = None,
-) -> GAState:
-    """The last complete generation of a run, with its history read from ``history.csv``.
-
-    Parameters
-    ----------
-    run_dir : pathlib.Path
-        The run directory.
-    settings : dict, optional
-        :func:`checkpoint_settings` of the run: a checkpoint saved under other
-        settings is refused, naming what differs.
-    shape : (islands, pop_size, n_genes), optional
-        Sizes the state must have.
-    cardinality : numpy.ndarray, optional
-        Values per gene: genes outside ``[0, cardinality)`` are refused.
-
-    Raises
-    ------
-    ArtifactError
-        No checkpoint, only a legacy pickle one (never opened), a damaged, edited or
-        foreign file, or one that does not match ``settings``/``shape``.
-    """
-    from . import checkpoint
-    from .errors import ArtifactError
-
-    path = run_dir / CHECKPOINT
-    if not path.is_file():
-        if (run_dir / LEGACY_CHECKPOINT).exists():
-            raise ArtifactError(
-                f"'{run_dir / LEGACY_CHECKPOINT}' is a pickle checkpoint of an older gflqr-cas; "
-                "pickles can run code, so it is not loaded: start a new run"
-            )
-        raise ArtifactError(f"run directory '{run_dir}' has no {CHECKPOINT} to resume from")
-    history_path = run_dir / HISTORY
-    if not history_path.is_file():
-        raise ArtifactError(f"run directory '{run_dir}' has no {HISTORY} beside its checkpoint")
-    try:
-        state, _ = checkpoint.load(path, GAState, settings, history=[])
-        _check_state(state, path, shape, cardinality)
-    except (RecursionError, AttributeError, TypeError, ValueError) as exc:
-        if isinstance(exc, ArtifactError):
-            raise
-        raise ArtifactError(f"checkpoint '{path}' is malformed: {type(exc).__name__}") from exc
-    all_rows = _read_history_rows(history_path)
-    rows = [r for r in all_rows if r.get("generation", -1) <= state.generation]
-    # A kill between the history append and the checkpoint leaves one row past it;
-    # more means the checkpoint was replaced by an older one.
-    if len(all_rows) - len(rows) > 1:
-        raise ArtifactError(
-            f"'{history_path}' runs {len(all_rows) - len(rows)} generations past checkpoint "
-            f"'{path}' (generation {state.generation}): the checkpoint is older than its run"
-        )
-    if [int(r["generation"]) for r in rows] != list(range(state.generation + 1)):
-        raise ArtifactError(
-            f"'{history_path}' does not hold generations 0 to {state.generation} of the checkpoint"
-        )
-    state.history = rows
-    return state
-
-
-def _format_row(row: dict[str, float]) -> dict[str, Any]:
-    return {k: (int(v) if k in _INT_COLUMNS else f"{v:.10g}") for k, v in row.items()}
-
-
-def write_history(state: GAState, run_dir: Path) -> Path:
-    """The whole history as CSV (best / mean / worst per island per generation), atomically.
-
-    Used to start a run and to drop rows past a resumed checkpoint; every generation
-    after that appends one row (:func:`append_history`).
-    """
-    import io
-
-    from .files import atomic_write_text
-
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(state.history[0].keys()))
-    w.writeheader()
-    for row in state.history:
-        w.writerow(_format_row(row))
-    return atomic_write_text(run_dir / HISTORY, buf.getvalue())
-
-
-def append_history(state: GAState, run_dir: Path) -> Path:
-    """Append the state's last history row to ``history.csv`` (cost independent of length).
-
-    The file is opened without following a symlink and must be a regular file. A
-    kill mid-append leaves at most an unterminated line, which the reader drops.
-    """
-    import io
-    import stat
-
-    from .errors import ArtifactError
-
-    path = run_dir / HISTORY
-    buf = io.StringIO()
-    row = state.history[-1]
-    csv.DictWriter(buf, fieldnames=list(row.keys())).writerow(_format_row(row))
-    try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_NOFOLLOW | os.O_CLOEXEC)
-    except OSError as exc:
-        raise ArtifactError(f"cannot append to '{path}': {exc.strerror}") from exc
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise ArtifactError(f"'{path}' is not a regular file; refusing to write to it")
-        os.write(fd, buf.getvalue().encode("utf-8"))
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    return path
-
-
-def dump_json(obj: Any, path: Path) -> None:
-    """Write JSON atomically (:func:`gflqr_cas.files.atomic_write_json`)."""
-    from .files import atomic_write_json
-
-    atomic_write_json(path, obj)
 
 
 @dataclass
