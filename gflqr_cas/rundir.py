@@ -443,7 +443,8 @@ def open_study(
                     f"'{p}' holds another study ({'; '.join(diff)}); "
                     "use another --out folder or --resume it as it is"
                 )
-            sid = old.get("id") or sid
+            # A record from before ids: its chunks carry run_study's default id.
+            sid = old.get("id") or study_id(settings)
             resumed = True
         else:
             atomic_write_json(p / STUDY, _study_record(settings, sid, genes, str(controller)))
