@@ -433,3 +433,45 @@ def test_checkpoint_codec_is_generic_over_fields(tmp_path) -> None:
     assert back.sigma.dtype == np.float32 and np.array_equal(back.sigma, state.sigma)
     assert [r.tolist() for r in back.rows] == [[0, 1, 2, 3]] * 2
     assert back.ref == float("inf") and meta["type"] == "_NewSearchState"
+
+
+# Like _PAUSED_TRAIN, but it pauses between the two writes of generation K: the
+# history row is appended, the checkpoint is still generation K - 1.
+_PAUSED_BETWEEN_WRITES = """
+import sys, time
+import gflqr_cas.training as training
+from gflqr_cas.cli import main
+K = int(sys.argv[1])
+original = training.append_history
+def append(state, run_dir):
+    path = original(state, run_dir)
+    if state.generation == K:
+        print("\\nREADY", flush=True)
+        time.sleep(300)
+    return path
+training.append_history = append
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def test_kill_9_between_history_and_checkpoint_resumes_identically(straight, tmp_path) -> None:
+    """SIGKILL after the history row of generation 3 but before its checkpoint."""
+    run = tmp_path / "kill9"
+    cmd = [sys.executable, "-c", _PAUSED_BETWEEN_WRITES, "3", "train", *SMALL]
+    cmd += ["--generations", "6", "--seed", "5", "--out", str(run)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if line.rstrip().endswith("READY"):
+            break
+    else:
+        proc.wait(timeout=60)
+        pytest.fail("the run never reached generation 3")
+    proc.kill()
+    proc.communicate(timeout=60)
+    from gflqr_cas import checkpoint
+
+    assert [r["generation"] for r in _history(run)] == ["0", "1", "2", "3"]
+    assert checkpoint.read(run / "checkpoint.npz")[0]["fields"]["generation"] == 2
+    assert main(["train", "--resume", str(run)]) == 0
+    assert _history(run) == straight
