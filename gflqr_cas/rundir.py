@@ -152,6 +152,13 @@ def read_baseline(path: Path) -> Baseline:
     return base
 
 
+def _refuse_links(path: Path) -> None:
+    """A planted symlink at a run file would redirect a write out of the run: refuse it."""
+    for name in (CONFIG, CHECKPOINT, HISTORY, BASELINE, "best_controller.json", "summary.json"):
+        if (path / name).is_symlink():
+            raise ArtifactError(f"'{path / name}' is a symbolic link; refusing to write through it")
+
+
 def _holds_run(path: Path) -> bool:
     return any((path / n).exists() for n in (CONFIG, CHECKPOINT, LEGACY_CHECKPOINT, HISTORY))
 
@@ -175,6 +182,7 @@ def create_run(
     lock = DirectoryLock(p)
     lock.acquire()
     try:
+        _refuse_links(p)
         if _holds_run(p):
             raise ConfigError(f"'{p}' already holds a run; use --resume {p} to continue it")
         run = TrainRun(
@@ -296,6 +304,7 @@ def resume_run(
     lock = DirectoryLock(p)
     lock.acquire()
     try:
+        _refuse_links(p)
         settings, cfg, shape, n_cases, bgen = _saved_run(p)
         _refuse_changes(p, settings, cfg, n_cases, bgen, req, config)
         genome = Genome(shape, settings.symmetry)

@@ -475,3 +475,19 @@ def test_kill_9_between_history_and_checkpoint_resumes_identically(straight, tmp
     assert checkpoint.read(run / "checkpoint.npz")[0]["fields"]["generation"] == 2
     assert main(["train", "--resume", str(run)]) == 0
     assert _history(run) == straight
+
+
+def test_run_directory_refuses_planted_links(tmp_path) -> None:
+    from gflqr_cas.config import Config
+    from gflqr_cas.errors import ArtifactError
+    from gflqr_cas.rundir import create_run
+    from gflqr_cas.training import GASettings
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").symlink_to(victim)
+    with pytest.raises(ArtifactError, match="symbolic link"):
+        create_run(run, settings=GASettings(), config=Config())
+    assert victim.read_text() == "keep"
