@@ -22,7 +22,8 @@ from .config import Config, config_from_dict
 from .dynamics import System
 from .errors import ArtifactError, ConfigError
 from .files import atomic_write_text
-from .fuzzy import TreeParams, TreeShape, decode
+from .fuzzy import TreeParams, TreeShape
+from .genome import decode, n_genes
 
 SCHEMA = "gflqr-cas/controller"
 SCHEMA_VERSION = 1
@@ -216,9 +217,9 @@ def load_controller(path: str | Path, system: System | None = None) -> TrainedCo
     genes_raw = _require(data, "chromosome", list, where)
     if not all(isinstance(g, int) and not isinstance(g, bool) for g in genes_raw):
         raise ArtifactError(f"{where}: chromosome must be a list of integers")
-    if len(genes_raw) != shape.n_genes:
+    if len(genes_raw) != n_genes(shape):
         raise ArtifactError(
-            f"{where}: chromosome has {len(genes_raw)} genes; the tree shape needs {shape.n_genes}"
+            f"{where}: chromosome has {len(genes_raw)} genes; the tree shape needs {n_genes(shape)}"
         )
     try:
         params = decode(shape, np.asarray(genes_raw))

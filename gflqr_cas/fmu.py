@@ -55,9 +55,10 @@ from . import __version__
 from .config import SimConfig
 from .controller import StepFunctions, gflqr_steps
 from .dynamics import System, build_system, rk4_expr
-from .engine import CFLAGS, Engine, find_compiler
+from .engine import CFLAGS, find_compiler
 from .errors import GflqrError, ToolchainError
-from .rollout import Status
+from .loop import ClosedLoop, Status
+from .paper import COMPARISON_CASE
 from .scenarios import case_arrays, training_cases
 
 if TYPE_CHECKING:
@@ -68,9 +69,8 @@ if TYPE_CHECKING:
 #: interpose each other's ``cl_first``).
 FMU_CFLAGS = ("-fvisibility=hidden",)
 
-#: The case the shipped reference trajectory shows (SPEC §8): start (180°, 0°), target (90°, 45°).
-REFERENCE_START_DEG = (180.0, 0.0)
-REFERENCE_TARGET_DEG = (90.0, 45.0)
+#: The case the shipped reference trajectory shows: the paper's comparison case (degrees).
+REFERENCE_START_DEG, REFERENCE_TARGET_DEG = COMPARISON_CASE
 
 #: Largest state deviation (rad, rad/s) the checks accept against the engine.
 STATE_TOLERANCE = 1e-9
@@ -719,7 +719,7 @@ def reference_csv(steps: StepFunctions, ctrl: np.ndarray, system: System) -> str
     """
     n = system.n
     x0, xs = _reference_case(system)
-    eng = Engine(steps, system.cfg.sim, system.tau_max, threads=1)
+    eng = ClosedLoop.from_steps(system, steps).engine(threads=1)
     res = eng.run(
         x0[None], xs[None], np.asarray(ctrl, float)[None], system.dyn.nominal_params[None], n_traj=1
     ).run(0)
@@ -1634,7 +1634,7 @@ def _check_closed_loop(
     report.n_cases = len(picked)
     sim = system.cfg.sim
     with _timer(report, "engine"):
-        eng = Engine(steps, sim, system.tau_max)
+        eng = ClosedLoop.from_steps(system, steps, sim).engine()
         ref = eng.run(x0, xs, values, system.dyn.nominal_params, n_traj=len(picked))
     version = 2 if report.fmi_version == "2.0" else 3
     with contextlib.ExitStack() as stack:

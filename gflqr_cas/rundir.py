@@ -39,8 +39,9 @@ from .errors import ArtifactError, ConfigError
 from .files import DirectoryLock, atomic_write_json
 from .fuzzy import TreeShape
 from .genome import Genome
+from .jobs.presets import PRESETS
 from .runfiles import CHECKPOINT, HISTORY, LEGACY_CHECKPOINT, load_checkpoint
-from .training import PRESETS, GASettings
+from .training import GASettings
 
 CONFIG = "config.json"
 BASELINE = "baseline.json"
@@ -236,7 +237,7 @@ def _refuse_changes(
     if preset is not None:
         if preset not in PRESETS:
             raise ConfigError(f"unknown preset '{preset}'; known: {', '.join(PRESETS)}")
-        ref = PRESETS[preset]
+        ref = GASettings(**PRESETS[preset])  # type: ignore[arg-type]
         diff = [
             k
             for k in ("pop_size", "islands", "symmetry")

@@ -20,6 +20,8 @@ import json
 import os
 import pickle
 import shutil
+import struct
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -176,7 +178,14 @@ def _flip_checkpoint(env: Env) -> str:
     run = Path(env.run())
     p = run / "checkpoint.npz"
     data = bytearray(p.read_bytes())
-    data[len(data) // 2] ^= 0xFF
+    # Inside the compressed data of the largest member (a flip in a header's time
+    # stamp would be harmless, and rightly accepted).
+    with zipfile.ZipFile(p) as zf:
+        info = max(zf.infolist(), key=lambda i: i.compress_size)
+    name_len, extra_len = struct.unpack(
+        "<HH", data[info.header_offset + 26 : info.header_offset + 30]
+    )
+    data[info.header_offset + 30 + name_len + extra_len + info.compress_size // 2] ^= 0xFF
     p.write_bytes(bytes(data))
     return str(run)
 
@@ -378,48 +387,41 @@ PROBES += [
     P(
         "resume-generations-below",
         lambda e: ["train", "--resume", e.run(), "--generations", "1"],
-        "generation 2",
-        cli_edge=True,
+        "is below",
     ),
-    P("resume-cases", lambda e: ["train", "--resume", e.run(), "--cases", "2"], "n_cases", True),
+    P("resume-cases", lambda e: ["train", "--resume", e.run(), "--cases", "2"], "cases"),
     P(
         "resume-preset",
         lambda e: ["train", "--resume", e.run(), "--preset", "paper"],
         "preset",
-        cli_edge=True,
     ),
     P(
         "resume-config-not-json",
         lambda e: ["train", "--resume", _run_with("config.json", "{")(e)],
         "config.json",
-        cli_edge=True,
     ),
     P(
         "resume-config-no-ga",
         lambda e: ["train", "--resume", _run_with("config.json", "{}")(e)],
         "config.json",
-        cli_edge=True,
     ),
     P(
         "resume-baseline-corrupt",
         lambda e: ["train", "--resume", _run_with("baseline.json", '{"cost": 1}')(e)],
         "baseline.json",
-        cli_edge=True,
     ),
     P(
         "train-out-file",
         lambda e: ["train", *SMALL, "--out", e.file("f", "x")],
         "not a folder",
-        True,
     ),
-    P("train-seed-negative", lambda e: ["train", *SMALL, "--seed", "-1"], "seed", cli_edge=True),
+    P("train-seed-negative", lambda e: ["train", *SMALL, "--seed", "-1"], "seed"),
     P(
         "train-baseline-generations-0",
         lambda e: ["train", *SMALL, "--baseline-generations", "0"],
         "baseline-generations",
-        cli_edge=True,
     ),
-    P("train-dask-bad", lambda e: ["train", *SMALL, "--dask", "::::"], "dask", cli_edge=True),
+    P("train-dask-bad", lambda e: ["train", *SMALL, "--dask", "::::"], "dask"),
     # -- robustness studies ---------------------------------------------------------
     P(
         "plot-study-missing-chunk",
@@ -455,7 +457,7 @@ PROBES += [
             "--robustness",
             _empty_dir(e),
         ],
-        "manifest",
+        "is not a robustness study",
     ),
     P(
         "robustness-spread",
@@ -465,7 +467,7 @@ PROBES += [
     P(
         "robustness-resume-nowhere",
         lambda e: ["robustness", str(e.controller), "--resume", str(e.tmp / "x")],
-        "not a robustness study",
+        "x' does not exist",
     ),
     P(
         "robustness-draws-0",
@@ -478,25 +480,21 @@ PROBES += [
             str(e.tmp / "s"),
         ],
         "draws-per-case",
-        cli_edge=True,
     ),
     P(
         "robustness-resume-draws",
         lambda e: ["robustness", str(e.controller), "--resume", e.study(), "--draws-per-case", "9"],
-        "draws_per_case",
-        cli_edge=True,
+        "draws",
     ),
     P(
         "robustness-resume-seed",
         lambda e: ["robustness", str(e.controller), "--resume", e.study(), "--seed", "9"],
         "seed",
-        cli_edge=True,
     ),
     P(
         "robustness-resume-study-json-corrupt",
         lambda e: ["robustness", str(e.controller), "--resume", _study_with("study.json", "{")(e)],
         "study.json",
-        cli_edge=True,
     ),
     # -- output paths -----------------------------------------------------------------
     P(
@@ -515,21 +513,18 @@ PROBES += [
         "polish-out-device",
         lambda e: ["polish", str(e.controller), "-o", "/dev/null"],
         "not a regular file",
-        cli_edge=True,
     ),
     P(
         "polish-out-symlink",
         lambda e: ["polish", str(e.controller), "-o", e.link("p.json")],
         "symbolic link",
-        cli_edge=True,
     ),
     P(
         "export-fmu-device",
         lambda e: ["export-fmu", str(e.controller), "-o", "/dev/null"],
         "not a regular file",
-        cli_edge=True,
     ),
-    P("simulate-plot-proc", lambda e: [*SIM, "--plot", "/proc/x.png"], "/proc/x.png", True),
+    P("simulate-plot-proc", lambda e: [*SIM, "--plot", "/proc/x.png"], "/proc/x.png"),
     P(
         "explain-trace-nan-start",
         lambda e: [
@@ -542,10 +537,9 @@ PROBES += [
             str(e.tmp / "t.csv"),
         ],
         "--start",
-        cli_edge=True,
     ),
-    P("validate-fmu-not-zip", lambda e: ["validate-fmu", e.file("x.fmu", "no")], "x.fmu", True),
-    P("simulate-start-nan", lambda e: [*SIM[:2], "nan,0", *SIM[3:]], "--start", cli_edge=True),
+    P("validate-fmu-not-zip", lambda e: ["validate-fmu", e.file("x.fmu", "no")], "x.fmu"),
+    P("simulate-start-nan", lambda e: [*SIM[:2], "nan,0", *SIM[3:]], "--start"),
 ]
 
 
