@@ -211,8 +211,11 @@ def _coerce(section: str, name: str, value: Any, default: Any) -> Any:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{where} must be a list of [theta1, theta2] pairs, got {value!r}")
         return tuple(_numbers(f"{where}[{i}]", v, 2) for i, v in enumerate(value))
-    if isinstance(default, tuple):
+    if section == "cases" and isinstance(default, tuple):
         return _numbers(where, value)
+    if isinstance(value, list):
+        # Other tuple settings (e.g. [sim] initial_torque): checked by validate_sim.
+        return tuple(tuple(v) if isinstance(v, list) else v for v in value)
     return value
 
 
@@ -270,7 +273,8 @@ def load_config(path: str | Path | None) -> Config:
 
 def _finite_fields(cfg: Config) -> None:
     """Every float setting (and every number in a tuple setting) must be finite."""
-    for section in _SECTIONS:
+    # [sim] is checked by validate_sim (also run by ClosedLoop), with its own messages.
+    for section in (name for name in _SECTIONS if name != "sim"):
         sub = getattr(cfg, section)
         for f in fields(sub):
             value = getattr(sub, f.name)
