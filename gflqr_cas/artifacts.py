@@ -123,6 +123,19 @@ def portable_metadata(training: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def controller_json(ctrl: TrainedController) -> str:
+    """The text of a controller file (what :func:`save_controller` writes), from memory.
+
+    Its metadata made portable (:func:`portable_metadata`); a non-finite value is an
+    :class:`ArtifactError` (it is not JSON).
+    """
+    data = _to_json(dataclasses.replace(ctrl, training=portable_metadata(ctrl.training)))
+    try:
+        return json.dumps(data, indent=1, allow_nan=False) + "\n"
+    except ValueError as exc:
+        raise ArtifactError(f"controller has a non-finite value: {exc}") from exc
+
+
 def save_controller(ctrl: TrainedController, path: str | Path) -> Path:
     """Write a controller file atomically, its metadata made portable.
 
@@ -131,12 +144,7 @@ def save_controller(ctrl: TrainedController, path: str | Path) -> Path:
     """
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    data = _to_json(dataclasses.replace(ctrl, training=portable_metadata(ctrl.training)))
-    try:
-        text = json.dumps(data, indent=1, allow_nan=False)
-    except ValueError as exc:
-        raise ArtifactError(f"controller for '{out}' has a non-finite value: {exc}") from exc
-    atomic_write_text(out, text + "\n")
+    atomic_write_text(out, controller_json(ctrl))
     return out
 
 

@@ -3,7 +3,8 @@
 The suite itself runs in the environment the README's test command made (CI runs exactly
 that command in a fresh clone), so the commands here run as a new user runs them after
 ``source .venv/bin/activate``: the environment's ``bin`` first on ``PATH``, in a fresh
-working folder that has the repository's ``models/`` beside it. Commands left out, each
+working folder that has the repository's ``models/`` beside it, one command after the
+other in README order. Commands left out, each
 with its reason, are in ``LEFT_OUT``; a README line that is neither run nor left out
 fails the test, so a new line cannot slip past unchecked. The README's Python example
 is run too.
@@ -70,10 +71,13 @@ def _env(work: Path) -> dict[str, str]:
     return env
 
 
-@pytest.fixture
-def work(tmp_path: Path) -> Path:
-    (tmp_path / "models").symlink_to(ROOT / "models")
-    return tmp_path
+@pytest.fixture(scope="module")
+def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One working folder for all commands, run in README order: as in one user's shell,
+    a later command may use what an earlier one wrote (an FMU, a study)."""
+    path = tmp_path_factory.mktemp("readme")
+    (path / "models").symlink_to(ROOT / "models")
+    return path
 
 
 def test_readme_has_commands() -> None:
