@@ -30,10 +30,6 @@ islands' children in one batch of the compiled engine, through an injectable ``m
 
 from __future__ import annotations
 
-import csv
-import json
-import os
-import pickle
 import random
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -49,6 +45,20 @@ from .engine import Engine
 from .fuzzy import TreeShape
 from .genome import Genome, check_symmetry, decode, gene_cardinality
 from .loop import BatchResult, ClosedLoop
+
+# The run-directory files (checkpoint, history) live in runfiles; the names stay
+# importable from here.
+from .runfiles import CHECKPOINT as CHECKPOINT
+from .runfiles import HISTORY as HISTORY
+from .runfiles import LEGACY_CHECKPOINT as LEGACY_CHECKPOINT
+from .runfiles import (
+    append_history,
+    checkpoint_settings,
+    load_checkpoint,
+    save_checkpoint,
+    write_history,
+)
+from .runfiles import dump_json as dump_json
 from .scenarios import Case, case_arrays
 
 if not hasattr(creator, "GflqrFitness"):
@@ -447,65 +457,6 @@ class GeneticAlgorithm:
         state.history.append(row)
 
 
-# -- run directory -------------------------------------------------------------------
-
-CHECKPOINT = "checkpoint.pkl"
-HISTORY = "history.csv"
-
-
-def save_checkpoint(state: GAState, run_dir: Path) -> None:
-    """Atomic checkpoint: a kill at any moment leaves the previous one or the new one."""
-    tmp = run_dir / (CHECKPOINT + ".tmp")
-    with tmp.open("wb") as fh:
-        pickle.dump(state, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, run_dir / CHECKPOINT)
-
-
-def load_checkpoint(run_dir: Path) -> GAState:
-    """The last complete generation of a run."""
-    from .errors import ArtifactError
-
-    path = run_dir / CHECKPOINT
-    if not path.is_file():
-        raise ArtifactError(f"run directory '{run_dir}' has no {CHECKPOINT} to resume from")
-    try:
-        with path.open("rb") as fh:
-            state = pickle.load(fh)
-    except (pickle.UnpicklingError, EOFError, AttributeError) as exc:
-        raise ArtifactError(f"checkpoint '{path}' is unreadable: {exc}") from exc
-    if not isinstance(state, GAState):
-        raise ArtifactError(f"checkpoint '{path}' is not a gflqr-cas training checkpoint")
-    return state
-
-
-def write_history(state: GAState, run_dir: Path) -> Path:
-    """History as CSV: best / mean / worst per island per generation."""
-    path = run_dir / HISTORY
-    tmp = path.with_suffix(".tmp")
-    keys = list(state.history[0].keys())
-    with tmp.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        for row in state.history:
-            w.writerow(
-                {
-                    k: (int(v) if k in ("generation", "evaluations") else f"{v:.10g}")
-                    for k, v in row.items()
-                }
-            )
-    os.replace(tmp, path)
-    return path
-
-
-def dump_json(obj: Any, path: Path) -> None:
-    """Write JSON atomically."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=float) + "\n")
-    os.replace(tmp, path)
-
-
 @dataclass
 class TrainOutcome:
     """What a finished (or interrupted) run leaves."""
@@ -584,13 +535,21 @@ def run_training(
     except ValueError:  # not the main thread: leave signals alone
         previous = None
     interrupted = False
+    ckpt_settings = checkpoint_settings(system, shape, baseline, settings)
+    sizes = (settings.islands, settings.pop_size, ga.n_genes)
+
+    def reload() -> GAState:
+        return load_checkpoint(run_dir, ckpt_settings, shape=sizes, cardinality=ga.card)
+
     try:
         if resume:
-            state = load_checkpoint(run_dir)
+            state = reload()
+            # Rows past the checkpoint (a kill between the two writes) are dropped.
+            write_history(state, run_dir)
         else:
             state = ga.initial_state()
-            save_checkpoint(state, run_dir)
             write_history(state, run_dir)
+            save_checkpoint(state, run_dir, ckpt_settings)
             if on_generation:
                 on_generation(state)
         while state.generation < settings.generations:
@@ -599,15 +558,17 @@ def run_training(
             t_gen = time.monotonic()
             state = ga.step(state)
             state.seconds += time.monotonic() - t_gen
-            save_checkpoint(state, run_dir)
-            write_history(state, run_dir)
+            # History first: a kill before the checkpoint leaves one extra row, which
+            # resume drops; the checkpoint never runs ahead of the history.
+            append_history(state, run_dir)
+            save_checkpoint(state, run_dir, ckpt_settings)
             if on_generation:
                 on_generation(state)
         if progress:
             progress(state, settings)
     except KeyboardInterrupt:
         interrupted = True
-        state = load_checkpoint(run_dir)
+        state = reload()
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import itertools
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -78,18 +80,34 @@ def test_three_plus_resume_three_equals_six(straight, tmp_path, monkeypatch) -> 
     assert _history(run) == straight
 
 
-def test_killed_run_resumes(straight, tmp_path) -> None:
-    """SIGTERM mid-run leaves a valid checkpoint; resuming completes the same run.
+# Runs `gflqr-cas train` with the checkpoint writer wrapped: once generation K is on
+# disk it prints READY and sleeps, so the test's SIGTERM lands at a known generation
+# instead of racing a fast run.
+_PAUSED_TRAIN = """
+import sys, time
+import gflqr_cas.training as training
+from gflqr_cas.cli import main
+K = int(sys.argv[1])
+original = training.save_checkpoint
+def save(state, run_dir, settings=None):
+    original(state, run_dir, settings)
+    if state.generation == K:
+        print("\\nREADY", flush=True)
+        time.sleep(300)
+training.save_checkpoint = save
+sys.exit(main(sys.argv[2:]))
+"""
 
-    The run is long (40 generations of a few milliseconds each) so that the signal,
-    sent once generation 2 is on disk, always lands before the end.
-    """
-    total = 40
+
+def test_killed_run_resumes(straight, tmp_path) -> None:
+    """SIGTERM mid-run leaves a valid checkpoint; resuming completes the same run."""
+    total, at = 12, 4
     run = tmp_path / "killed"
     cmd = [
         sys.executable,
-        "-m",
-        "gflqr_cas.cli",
+        "-c",
+        _PAUSED_TRAIN,
+        str(at),
         "train",
         *SMALL,
         "--generations",
@@ -99,21 +117,22 @@ def test_killed_run_resumes(straight, tmp_path) -> None:
         "--out",
         str(run),
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if (run / "history.csv").is_file() and len(_history(run)) >= 3:
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    seen = []
+    for line in proc.stdout:
+        seen.append(line)
+        if line.rstrip().endswith("READY"):  # after a progress bar's carriage return
             break
-        time.sleep(0.01)
     else:
-        proc.kill()
-        pytest.fail("the training run never reached generation 2")
+        proc.wait(timeout=60)
+        pytest.fail(f"the run never reached generation {at}:\n{''.join(seen)}")
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 130, out.decode()
-    assert b"resume with" in out
-    done = len(_history(run)) - 1
-    assert done < total
+    assert proc.returncode == 130, "".join(seen) + out
+    assert "resume with" in out
+    assert f"interrupted at generation {at}/{total}" in out
+    assert len(_history(run)) - 1 == at
     assert main(["train", "--resume", str(run)]) == 0
     resumed = _history(run)
     assert len(resumed) == total + 1
@@ -208,3 +227,268 @@ def test_resume_of_a_run_that_predates_symmetry(tmp_path) -> None:
     (run / "config.json").write_text(json.dumps(meta))
     assert main(["train", "--resume", str(run), "--generations", "3"]) == 0
     assert _history(run) == _history(ref)
+
+
+# -- checkpoint format and run directories ------------------------------------------
+
+
+def _toy_ga(islands: int = 2, pop: int = 6):
+    """A GA on a cheap separable score (no engine): enough to exercise every state field."""
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.training import GASettings, GeneticAlgorithm
+
+    shape = TreeShape()
+
+    def score(genes: np.ndarray) -> np.ndarray:
+        return np.abs(np.atleast_2d(genes) - 1).sum(axis=1).astype(float) + 1.0
+
+    settings = GASettings(pop_size=pop, islands=islands, generations=10, seed=3, symmetry="odd")
+    return GeneticAlgorithm(shape, settings, score), settings
+
+
+def _states_equal(a, b) -> None:
+    import dataclasses
+
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "history":
+            continue
+        if f.name == "islands":
+            for ia, ib in zip(x, y, strict=True):
+                _states_equal(ia, ib)
+        elif isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and np.array_equal(x, y), f.name
+        else:
+            assert x == y, f.name
+
+
+def _start(tmp_path: Path, steps: int = 3):
+    from gflqr_cas.training import append_history, save_checkpoint, write_history
+
+    ga, _ = _toy_ga()
+    state = ga.initial_state()
+    write_history(state, tmp_path)
+    for _ in range(steps):
+        state = ga.step(state)
+        append_history(state, tmp_path)
+    save_checkpoint(state, tmp_path, {"run": "toy"})
+    return ga, state
+
+
+def test_checkpoint_round_trip_continues_bit_identically(tmp_path) -> None:
+    from gflqr_cas.training import load_checkpoint
+
+    ga, state = _start(tmp_path)
+    loaded = load_checkpoint(tmp_path, {"run": "toy"}, shape=(2, 6, ga.n_genes))
+    _states_equal(state, loaded)
+    assert [r["generation"] for r in loaded.history] == [0.0, 1.0, 2.0, 3.0]
+    # Both go on identically (the RNG states, rates and adaptation all came back).
+    for _ in range(3):
+        state, loaded = ga.step(state), ga.step(loaded)
+    _states_equal(state, loaded)
+    # Nothing in the file can run code: no pickle in any member.
+    import zipfile
+
+    with zipfile.ZipFile(tmp_path / "checkpoint.npz") as zf:
+        names = zf.namelist()
+        assert "state.json" in names and all(n.endswith(".npy") or n == "state.json" for n in names)
+        meta = json.loads(zf.read("state.json"))
+    assert meta["settings"] == {"run": "toy"} and len(meta["sha256"]) == 64
+    assert "history" not in meta["fields"]
+
+
+def test_checkpoint_refuses_other_settings_shapes_and_edits(tmp_path) -> None:
+    from gflqr_cas import checkpoint
+    from gflqr_cas.errors import ArtifactError
+    from gflqr_cas.training import load_checkpoint
+
+    ga, state = _start(tmp_path)
+    with pytest.raises(ArtifactError, match=r"other settings: run \(checkpoint: 'toy', run: 'x'\)"):
+        load_checkpoint(tmp_path, {"run": "x"})
+    with pytest.raises(ArtifactError, match="islands = 2; the run has 4"):
+        load_checkpoint(tmp_path, shape=(4, 6, ga.n_genes))
+    with pytest.raises(ArtifactError, match="pop_size = 6; the run has 8"):
+        load_checkpoint(tmp_path, shape=(2, 8, ga.n_genes))
+    # Edited JSON without a new checksum.
+    path = tmp_path / "checkpoint.npz"
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        members = {n: zf.read(n) for n in zf.namelist()}
+    meta = json.loads(members["state.json"])
+    meta["fields"]["generation"] = 1
+    members["state.json"] = json.dumps(meta).encode()
+    with zipfile.ZipFile(path, "w") as zf:
+        for n, data in members.items():
+            zf.writestr(n, data)
+    with pytest.raises(ArtifactError, match="SHA-256"):
+        load_checkpoint(tmp_path)
+    # A consistent checksum but genes out of range.
+    state.islands[0].genes[0, 0] = 10_000
+    checkpoint.save(path, state, {"run": "toy"}, exclude=frozenset({"history"}))
+    with pytest.raises(ArtifactError, match="genes out of range"):
+        load_checkpoint(tmp_path, cardinality=ga.card)
+    path.write_bytes(b"PK\x03\x04 not really")
+    with pytest.raises(ArtifactError, match="damaged"):
+        load_checkpoint(tmp_path)
+
+
+def test_history_is_appended_and_truncated_to_the_checkpoint(tmp_path) -> None:
+    from gflqr_cas.errors import ArtifactError
+    from gflqr_cas.training import append_history, load_checkpoint, write_history
+
+    ga, state = _start(tmp_path)
+    hist = tmp_path / "history.csv"
+    size = hist.stat().st_size
+    # A kill after the append but before the checkpoint: one row past it, and a
+    # half-written line after that.
+    nxt = ga.step(state)
+    append_history(nxt, tmp_path)
+    assert hist.stat().st_size > size
+    with hist.open("a") as fh:
+        fh.write("5,1.0,")
+    loaded = load_checkpoint(tmp_path)
+    assert loaded.generation == 3 and len(loaded.history) == 4
+    write_history(loaded, tmp_path)  # what a resume does: drop the rows past it
+    assert len(_history(tmp_path)) == 4
+    # Two rows past the checkpoint: it was replaced by an older one.
+    nxt = ga.step(loaded)
+    append_history(nxt, tmp_path)
+    append_history(ga.step(nxt), tmp_path)
+    with pytest.raises(ArtifactError, match="older than its run"):
+        load_checkpoint(tmp_path)
+
+
+def test_resume_run_refuses_changes_and_names_them(straight_run, tmp_path) -> None:
+    import shutil
+
+    from gflqr_cas.config import Config, PlantConfig
+    from gflqr_cas.errors import ArtifactError, ConfigError
+    from gflqr_cas.rundir import create_run, resume_run
+
+    run = tmp_path / "run"
+    shutil.copytree(straight_run, run)
+    before = (run / "config.json").read_bytes()
+    cases = [
+        ({"seed": 3}, "seed 5 (asked: 3)"),
+        ({"islands": 3}, "islands 2 (asked: 3)"),
+        ({"symmetry": "none"}, "symmetry"),
+        ({"preset": "paper"}, "preset"),
+        ({"n_cases": 5}, "n_cases 3 (asked: 5)"),
+        ({"baseline_generations": 9}, "baseline_generations 3 (asked: 9)"),
+        ({"plant.tau_max": (5.0, 5.0)}, "[plant] tau_max None (asked: (5.0, 5.0))"),
+        ({"plant.gravity": (0.0, -9.81, 0.0)}, "[plant] gravity"),
+        ({"generations": 4}, "already at generation 6; --generations 4 is below it"),
+    ]
+    for requested, message in cases:
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            resume_run(run, requested=requested)
+    other = Config(plant=PlantConfig(gravity=(0.0, 0.0, -1.0)))
+    with pytest.raises(
+        ConfigError, match=re.escape("[plant] gravity (0.0, 0.0, 0.0) (asked: (0.0, 0.0, -1.0))")
+    ):
+        resume_run(run, config=other)
+    assert (run / "config.json").read_bytes() == before
+    with resume_run(run, requested={"generations": 8, "seed": 5}) as opened:
+        assert opened.generation == 6 and opened.settings.generations == 8
+        assert opened.n_cases == 3 and opened.baseline_generations == 3
+        assert opened.baseline() is not None
+        # The lock: no second holder while it is open.
+        with pytest.raises(ArtifactError, match="in use by another gflqr-cas process"):
+            resume_run(run)
+    assert json.loads((run / "config.json").read_text())["ga"]["generations"] == 8
+    with pytest.raises(ConfigError, match="already holds a run"):
+        create_run(run, settings=opened.settings, config=opened.config)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ArtifactError, match="exists and is not a folder"):
+        create_run(tmp_path / "file", settings=opened.settings, config=opened.config)
+    with create_run(
+        tmp_path / "new" / "run", settings=opened.settings, config=opened.config
+    ) as new:
+        assert json.loads((new.path / "config.json").read_text())["ga"]["seed"] == 5
+
+
+@dataclasses.dataclass
+class _NewSearchState:
+    """A state another search might add: Python random's state, arrays, non-finite floats."""
+
+    py_random: tuple[int, tuple[int, ...], float | None]
+    sigma: np.ndarray
+    rows: list[np.ndarray]
+    ref: float = float("inf")
+
+
+def test_checkpoint_codec_is_generic_over_fields(tmp_path) -> None:
+    import random
+
+    from gflqr_cas import checkpoint
+
+    rng = random.Random(11)
+    rng.random()
+    state = _NewSearchState(rng.getstate(), np.eye(3, dtype=np.float32), [np.arange(4)] * 2)
+    checkpoint.save(tmp_path / "c.npz", state, {"k": 1})
+    back, meta = checkpoint.load(tmp_path / "c.npz", _NewSearchState, {"k": 1})
+    again = random.Random()
+    again.setstate(back.py_random)
+    assert [again.random() for _ in range(3)] == [rng.random() for _ in range(3)]
+    assert back.sigma.dtype == np.float32 and np.array_equal(back.sigma, state.sigma)
+    assert [r.tolist() for r in back.rows] == [[0, 1, 2, 3]] * 2
+    assert back.ref == float("inf") and meta["type"] == "_NewSearchState"
+
+
+# Like _PAUSED_TRAIN, but it pauses between the two writes of generation K: the
+# history row is appended, the checkpoint is still generation K - 1.
+_PAUSED_BETWEEN_WRITES = """
+import sys, time
+import gflqr_cas.training as training
+from gflqr_cas.cli import main
+K = int(sys.argv[1])
+original = training.append_history
+def append(state, run_dir):
+    path = original(state, run_dir)
+    if state.generation == K:
+        print("\\nREADY", flush=True)
+        time.sleep(300)
+    return path
+training.append_history = append
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def test_kill_9_between_history_and_checkpoint_resumes_identically(straight, tmp_path) -> None:
+    """SIGKILL after the history row of generation 3 but before its checkpoint."""
+    run = tmp_path / "kill9"
+    cmd = [sys.executable, "-c", _PAUSED_BETWEEN_WRITES, "3", "train", *SMALL]
+    cmd += ["--generations", "6", "--seed", "5", "--out", str(run)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if line.rstrip().endswith("READY"):
+            break
+    else:
+        proc.wait(timeout=60)
+        pytest.fail("the run never reached generation 3")
+    proc.kill()
+    proc.communicate(timeout=60)
+    from gflqr_cas import checkpoint
+
+    assert [r["generation"] for r in _history(run)] == ["0", "1", "2", "3"]
+    assert checkpoint.read(run / "checkpoint.npz")[0]["fields"]["generation"] == 2
+    assert main(["train", "--resume", str(run)]) == 0
+    assert _history(run) == straight
+
+
+def test_run_directory_refuses_planted_links(tmp_path) -> None:
+    from gflqr_cas.config import Config
+    from gflqr_cas.errors import ArtifactError
+    from gflqr_cas.rundir import create_run
+    from gflqr_cas.training import GASettings
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").symlink_to(victim)
+    with pytest.raises(ArtifactError, match="symbolic link"):
+        create_run(run, settings=GASettings(), config=Config())
+    assert victim.read_text() == "keep"
