@@ -376,13 +376,11 @@ PROBES += [
         "resume-tau-max",
         lambda e: ["train", "--resume", e.run(), "--tau-max", "5,5"],
         "tau_max",
-        cli_edge=True,
     ),
     P(
         "resume-gravity",
         lambda e: ["train", "--resume", e.run(), "--gravity", "0,-9.81,0"],
         "gravity",
-        cli_edge=True,
     ),
     P(
         "resume-generations-below",

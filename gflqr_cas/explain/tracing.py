@@ -339,7 +339,7 @@ def write_trace(tr: Trace, shape: TreeShape, path: str | Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     names = [f"bid{i + 1}" for i in range(shape.n_joints)] + [f"q{j + 1}" for j in range(shape.n_q)]
     deg = np.degrees(tr.states)
-    from .files import atomic_writer
+    from ..files import atomic_writer
 
     with atomic_writer(out, "w") as fh:
         w = csv.writer(fh)

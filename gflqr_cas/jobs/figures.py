@@ -119,7 +119,7 @@ def figures(
     from .. import plots
     from ..baseline import compute_baseline
     from ..files import check_output_path
-    from ..robustness import merge_chunks
+    from ..study_files import read_study
     from ..scenarios import training_cases
 
     run = input_dir(run_dir, "--run") if run_dir is not None else None
@@ -155,7 +155,9 @@ def figures(
     else:
         result.skipped["history"] = f"no history.csv in '{run}'"
     if study is not None:
-        table = merge_chunks(study)
+        # Reading a study never writes into it; an unfinished one is an error that
+        # names the missing chunks and how to finish it (a partial figure would mislead).
+        table = read_study(study)
         result.made["robustness"] = plots.plot_robustness(table, out / FIGURES["robustness"])
     else:
         result.skipped["robustness"] = "no --robustness STUDY_DIR given"

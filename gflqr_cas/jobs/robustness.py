@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from ..files import DirectoryLock, atomic_write_json, atomic_write_text
 from .common import check_dask_address, controller_and_system, dask_pool, input_dir, output_dir
 from .progress import BarFactory, no_bars
 
@@ -101,41 +100,34 @@ def run_robustness(
     out_dir: Path,
     settings: Any,
     *,
+    resume: bool = False,
+    requested: dict[str, Any] | None = None,
     map: Any = None,
     progress: Any = None,
 ) -> dict[str, Any]:
-    """Run or resume a study in ``out_dir`` (locked meanwhile); returns its statistics."""
+    """Run or resume a study in ``out_dir`` (locked meanwhile); returns its statistics.
+
+    The folder is opened through :mod:`gflqr_cas.rundir`: a new study records its
+    settings and controller, a resumed one refuses other settings (``requested``: what
+    the user gave explicitly) or another controller, naming them.
+    """
     from ..baseline import compute_baseline, static_lqr_engine
     from ..loop import ClosedLoop
     from ..robustness import format_statistics, run_study, statistics
+    from ..rundir import open_study, resume_study
     from ..scenarios import training_cases
 
     ctrl, system = controller_and_system(controller_path)
-    out = output_dir(out_dir, "--out")
-    with DirectoryLock(out):
-        meta_path = out / "study.json"
-        meta = {
-            "settings": asdict(settings),
-            # The file name only: a study folder is shared, this machine's paths are not.
-            "controller": Path(controller_path).name,
-            "chromosome": [int(g) for g in ctrl.genes],
-        }
-        if meta_path.is_file():
-            try:
-                old = json.loads(meta_path.read_text(encoding="utf-8"))
-            except (OSError, ValueError, RecursionError) as exc:
-                raise ConfigError(f"'{meta_path}' is not a readable study description") from exc
-            if (
-                not isinstance(old, dict)
-                or old.get("settings") != meta["settings"]
-                or old.get("chromosome") != meta["chromosome"]
-            ):
-                raise ConfigError(
-                    f"'{out}' holds a study with other settings or another controller; "
-                    "use another --out directory"
-                )
-        else:
-            atomic_write_json(meta_path, meta)
+    if resume:
+        sd = resume_study(out_dir, requested=requested, chromosome=ctrl.genes)
+    else:
+        sd = open_study(
+            output_dir(out_dir, "--out"),
+            settings=settings,
+            chromosome=ctrl.genes,
+            controller=controller_path,
+        )
+    with sd:
         cases = training_cases(system.cfg.cases)
         base = compute_baseline(system, cases)
         t0 = time.monotonic()
@@ -145,17 +137,17 @@ def run_robustness(
             cases,
             (g_eng, ctrl.vector),
             (l_eng, 10.0**base.log10_q),
-            settings,
-            out,
+            sd.settings,
+            sd.path,
             map=map,
             progress=progress,
+            study=sd.study,
         )
         stats = statistics(table)
         stats["wall_seconds"] = round(time.monotonic() - t0, 1)
         stats["runs"] = len(table["case"])
-        stats["draws_per_case"] = settings.draws_per_case
-        atomic_write_json(out / "statistics.json", stats)
-        atomic_write_text(out / "statistics.txt", format_statistics(stats) + "\n")
+        stats["draws_per_case"] = sd.settings.draws_per_case
+        sd.write_statistics(stats, format_statistics(stats) + "\n")
     return stats
 
 
@@ -189,6 +181,12 @@ def robustness(
                 controller_path,
                 study,
                 settings,
+                resume=request.resume_dir is not None,
+                requested={
+                    "draws_per_case": request.draws_per_case,
+                    "spread": request.spread,
+                    "seed": request.seed,
+                },
                 map=map_fn,
                 progress=lambda done, total: bar.update(done, total),
             )

@@ -1,18 +1,18 @@
 """``gflqr-cas train``: settings → baseline → GA → a run directory with results.
 
-A run directory holds ``config.json`` (every setting), ``checkpoint.pkl`` (after
-every generation), ``baseline.json`` (the run's own J_LQR*, reused on resume),
+A run directory holds ``config.json`` (every setting), ``checkpoint.npz`` (after
+every generation; arrays and JSON, no pickle), ``baseline.json`` (the run's own
+J_LQR*, reused on resume),
 ``baseline.csv``, ``history.csv``, ``best_controller.json`` (the best tree so far, as
 a controller file), ``best_ratios.csv``, ``history.png`` and ``summary.json``.
 
-The steps are small functions over one :class:`TrainRequest`; everything that
-touches the run directory itself (create, lock, ``config.json``, resume checks,
-checkpoint) sits in :class:`RunDirectory`, the one seam to swap.
+The steps are small functions over one :class:`TrainRequest`; the run directory
+itself (create, lock, ``config.json``, resume checks, checkpoint) is
+:mod:`gflqr_cas.rundir`'s.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -23,15 +23,15 @@ import numpy as np
 import tomllib
 
 from ..errors import ConfigError
-from ..files import DirectoryLock, atomic_write_json
+from ..files import atomic_write_json
 from ..paper import PAPER_CASES_BELOW_ONE, PAPER_N_CASES, PAPER_SCORE
 from ..tables import Column, write_table
 from .baseline import computed_baseline, write_baseline_csv
-from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
+from .common import FloatSeq, build, check_dask_address, dask_pool, model_config
 from .presets import DEFAULT_PRESET, PRESETS
 from .progress import BarFactory, no_bars
 
-__all__ = ["PRESETS", "RunDirectory", "TrainRequest", "TrainResult", "resolve_settings", "train"]
+__all__ = ["PRESETS", "TrainRequest", "TrainResult", "resolve_settings", "train"]
 
 Echo = Callable[[str], None]
 
@@ -160,126 +160,59 @@ def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> 
     }
 
 
-# -- the run-directory seam -------------------------------------------------------------
-# Everything train does to the run directory itself (create it, lock it, config.json,
-# the resume checks, where the checkpoint and the run's baseline live) is this class.
-# The `reliability` branch writes gflqr_cas/rundir.py (run-directory lock, a pickle-free
-# checkpoint, resume that refuses changed settings); the lead swaps it in here at merge.
+# -- the run directory ------------------------------------------------------------------
+# Creating, locking, recording and resuming a run directory is gflqr_cas.rundir's job;
+# this job only says which settings the user gave on this command line.
 
 
-@dataclass
-class RunDirectory:
-    """An open (created or resumed) run directory, locked while the run goes."""
+def _open_new_run(request: TrainRequest) -> Any:
+    """A new run directory for ``request`` (created, locked, ``config.json`` written)."""
+    from ..rundir import create_run
 
-    path: Path
-    resume: bool
-    previous: dict[str, Any] | None
-    lock: DirectoryLock
+    overrides: dict[str, int | str | None] = {k: getattr(request, k) for k in _TRAIN_KEYS[1:]}
+    cfg = model_config(request.config_path, request.urdf, request.gravity, request.tau_max)
+    settings = resolve_settings(request.preset, overrides, request.config_path)
+    # The case count is checked against the arm's case set before anything is created.
+    _cases(build(cfg), request.n_cases)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    path = Path(request.out_dir) if request.out_dir else Path("runs") / f"train-{stamp}"
+    return create_run(
+        path,
+        settings=settings,
+        config=cfg,
+        n_cases=request.n_cases,
+        baseline_generations=request.baseline_generations,
+    )
 
-    @staticmethod
-    def saved_config(request: TrainRequest) -> dict[str, Any] | None:
-        """The ``config.json`` of the run to resume (``None`` for a fresh run)."""
-        if request.resume_dir is None:
-            return None
-        path = Path(request.resume_dir)
-        saved = path / "config.json"
-        if not saved.is_file():
-            raise ConfigError(f"'{path}' is not a training run directory (no config.json)")
-        try:
-            previous = json.loads(saved.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
-            raise ConfigError(f"'{saved}' is not a readable run configuration") from exc
-        if not isinstance(previous, dict) or not isinstance(previous.get("ga"), dict):
-            raise ConfigError(f"'{saved}' is not a gflqr-cas run configuration")
-        return previous
 
-    @staticmethod
-    def effective_request(request: TrainRequest, previous: dict[str, Any] | None) -> TrainRequest:
-        """On resume, the run's own case count and baseline budget (as it was)."""
-        if previous is None:
-            return request
-        return replace(
-            request,
-            n_cases=previous.get("n_cases"),
-            baseline_generations=previous.get("baseline_generations", request.baseline_generations),
+def _resume_run(request: TrainRequest) -> Any:
+    """The run in ``request.resume_dir``, refusing any result-changing setting asked anew."""
+    from ..config import load_config
+    from ..rundir import resume_run
+
+    assert request.resume_dir is not None
+    requested: dict[str, Any] = {
+        k: getattr(request, k)
+        for k in (
+            "generations",
+            "pop_size",
+            "islands",
+            "seed",
+            "symmetry",
+            "preset",
+            "n_cases",
+            "baseline_generations",
         )
-
-    @staticmethod
-    def check_resume(previous: dict[str, Any] | None, settings: Any) -> None:
-        """Only the number of generations may change when a run goes on."""
-        from ..training import GASettings
-
-        if previous is None:
-            return
-        # A setting the run's config.json predates had its dataclass default.
-        defaults = asdict(GASettings())
-        for key in ("pop_size", "islands", "seed", "symmetry"):
-            was = previous["ga"].get(key, defaults[key])
-            if getattr(settings, key) != was:
-                raise ConfigError(
-                    f"--resume continues the run as it was: its {key} is {was!r}, "
-                    f"not {getattr(settings, key)!r}"
-                )
-
-    @classmethod
-    def open(
-        cls, request: TrainRequest, previous: dict[str, Any] | None, settings: Any
-    ) -> RunDirectory:
-        """Create (or, on resume, check) the run directory and lock it."""
-        from ..training import CHECKPOINT, load_checkpoint
-
-        if request.resume_dir is not None:
-            path = Path(request.resume_dir)
-        else:
-            stamp = time.strftime("%Y%m%d-%H%M%S")
-            path = Path(request.out_dir) if request.out_dir else Path("runs") / f"train-{stamp}"
-            output_dir(path, "--out")
-        lock = DirectoryLock(path)
-        lock.acquire()
-        try:
-            if previous is not None:
-                # Fail early, with its message, if the checkpoint is unusable.
-                done = load_checkpoint(path).generation
-                if done > settings.generations:
-                    raise ConfigError(
-                        f"--generations {settings.generations} is below the {done} "
-                        f"generations the run in '{path}' has done"
-                    )
-            elif (path / CHECKPOINT).exists():
-                raise ConfigError(
-                    f"'{path}' already holds a run; use --resume {path} to continue it"
-                )
-        except BaseException:
-            lock.release()
-            raise
-        return cls(path, previous is not None, previous, lock)
-
-    def close(self) -> None:
-        """Release the lock."""
-        self.lock.release()
-
-    def write_config(self, record: dict[str, Any]) -> None:
-        """``config.json``: every setting of the run."""
-        atomic_write_json(self.path / "config.json", record)
-
-    def saved_baseline(self, n_cases: int) -> Any:
-        """The run's own baseline on resume (``None`` for a fresh run or none saved)."""
-        from ..baseline import Baseline
-
-        saved = self.path / "baseline.json"
-        if not (self.resume and saved.is_file()):
-            return None
-        try:
-            base = Baseline.from_json(json.loads(saved.read_text(encoding="utf-8")))
-        except (OSError, ValueError, KeyError, TypeError, RecursionError) as exc:
-            raise ConfigError(f"'{saved}' is not a readable baseline table") from exc
-        if len(base.cost) != n_cases:
-            raise ConfigError(f"'{saved}' has {len(base.cost)} cases, the run {n_cases}")
-        return base
-
-    def save_baseline(self, base: Any) -> None:
-        """``baseline.json``: the run's J_LQR*, reused on resume."""
-        atomic_write_json(self.path / "baseline.json", base.to_json())
+    }
+    requested.update(
+        {
+            "plant.urdf": request.urdf,
+            "plant.gravity": None if request.gravity is None else list(request.gravity),
+            "plant.tau_max": None if request.tau_max is None else list(request.tau_max),
+        }
+    )
+    asked = load_config(request.config_path) if request.config_path else None
+    return resume_run(request.resume_dir, requested=requested, config=asked)
 
 
 # -- the steps ---------------------------------------------------------------------------
@@ -297,7 +230,7 @@ def _cases(system: Any, n_cases: int | None) -> list[Any]:
 
 
 def _baseline(
-    run: RunDirectory,
+    run: Any,
     system: Any,
     cases: list[Any],
     baseline_generations: int | None,
@@ -309,8 +242,12 @@ def _baseline(
 
     # A run keeps its own baseline: resuming scores children against the same J_LQR*
     # as the checkpointed parents, even if the default baseline changed meanwhile.
-    base = run.saved_baseline(len(cases))
+    base = run.baseline()
     if base is not None:
+        if len(base.cost) != len(cases):
+            raise ConfigError(
+                f"'{run.path / 'baseline.json'}' has {len(base.cost)} cases, the run {len(cases)}"
+            )
         echo(f"baseline: the run's own ({run.path / 'baseline.json'})")
     else:
         settings = BaselineSettings()
@@ -344,7 +281,7 @@ def _ga_progress(bars: BarFactory) -> tuple[Callable[[Any, Any], None], Callable
 
 
 def _best_controller_saver(
-    run: RunDirectory, system: Any, shape: Any, genome: Any, settings: Any, n_cases: int
+    run: Any, system: Any, shape: Any, genome: Any, settings: Any, n_cases: int
 ) -> Callable[[Any], None]:
     from ..artifacts import make_controller, save_controller
 
@@ -370,7 +307,7 @@ RATIO_COLUMNS = (Column("case", int), Column("label", str), Column("ratio", floa
 
 
 def _write_results(
-    run: RunDirectory,
+    run: Any,
     system: Any,
     shape: Any,
     genome: Any,
@@ -409,36 +346,19 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
     (then the checkpoint holds the last complete generation).
     """
     t0 = time.monotonic()
-    from ..fuzzy import TreeShape
     from ..genome import Genome
     from ..training import run_training
 
     request.check()
-    overrides: dict[str, int | str | None] = {k: getattr(request, k) for k in _TRAIN_KEYS[1:]}
-    cfg = model_config(request.config_path, request.urdf, request.gravity, request.tau_max)
-    previous = RunDirectory.saved_config(request)
-    req = RunDirectory.effective_request(request, previous)
-    settings = resolve_settings(
-        req.preset, overrides, req.config_path, previous["ga"] if previous else None
-    )
-    RunDirectory.check_resume(previous, settings)
-    system = build(cfg)
-    cases = _cases(system, req.n_cases)
-    shape = TreeShape()
-    # Every check above runs before anything is created or locked.
-    run = RunDirectory.open(request, previous, settings)
-    try:
-        run.write_config(
-            {
-                "ga": asdict(settings),
-                "config": cfg.to_dict(),
-                "tree_shape": asdict(shape),
-                "n_cases": req.n_cases,
-                "baseline_generations": req.baseline_generations,
-            }
-        )
+    # Every check runs before anything is created or locked (rundir refuses, by name,
+    # a resumed run's setting that would change its results).
+    run = _resume_run(request) if request.resume_dir is not None else _open_new_run(request)
+    with run:
+        settings, cfg, shape = run.settings, run.config, run.shape
+        system = build(cfg)
+        cases = _cases(system, run.n_cases)
         echo(f"run directory = {run.path}")
-        base = _baseline(run, system, cases, req.baseline_generations, echo, bars)
+        base = _baseline(run, system, cases, run.baseline_generations, echo, bars)
         genome = Genome(shape, settings.symmetry)
         if settings.symmetry != "none" and any(g != 0.0 for g in cfg.plant.gravity):
             echo(
@@ -446,7 +366,7 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
                 "alike, which gravity breaks; --symmetry none searches the full tree"
             )
         progress, close_bar = _ga_progress(bars)
-        with dask_pool(req.dask_address) as map_fn:
+        with dask_pool(request.dask_address) as map_fn:
             try:
                 outcome = run_training(
                     system,
@@ -455,7 +375,7 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
                     base,
                     settings,
                     run.path,
-                    resume=run.resume,
+                    resume=run.resumed,
                     map=map_fn,
                     progress=progress,
                     on_generation=_best_controller_saver(
@@ -465,8 +385,6 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
             finally:
                 close_bar()
         summary = _write_results(run, system, shape, genome, cases, base, outcome, settings, t0)
-    finally:
-        run.close()
     state_word = "interrupted at" if outcome.interrupted else "finished"
     echo(f"{state_word} generation {outcome.state.generation}/{settings.generations}")
     echo(f"score = {summary['score']:.4f} (paper: {PAPER_SCORE})")
