@@ -215,7 +215,9 @@ def baseline(
 
 @cli.command()
 @click.option(
-    "--preset", type=click.Choice(["quick", "paper"]), help="Sizes preset (default: quick)."
+    "--preset",
+    type=click.Choice(["default", "quick", "paper"]),
+    help="Search preset (default: default; paper: the paper's GA).",
 )
 @click.option("--pop-size", type=int, help="Chromosomes per population (island).")
 @click.option("--islands", type=int, help="Number of populations.")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, replace
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +46,7 @@ def _train_table(config_path: str | None) -> dict[str, Any]:
     table = data.get("train", {})
     if not isinstance(table, dict):
         raise ConfigError("[train] must be a table")
-    known = {"preset", "pop_size", "islands", "generations", "seed", "symmetry"}
+    known = {"preset", *(f.name for f in fields(GASettings))}
     for key in table:
         if key not in known:
             raise ConfigError(
@@ -63,7 +63,7 @@ def resolve_settings(
 ) -> GASettings:
     """Preset, then the run's saved settings, then the TOML [train] table, then flags."""
     table = _train_table(config_path)
-    name = preset or table.get("preset") or "quick"
+    name = preset or table.get("preset") or "default"
     if name not in PRESETS:
         raise ConfigError(f"unknown preset '{name}'; known: {', '.join(PRESETS)}")
     values = asdict(PRESETS[name])
@@ -154,7 +154,7 @@ def run_train_command(
         # Only the number of generations may change when a run goes on; a setting the
         # run's config.json predates had its dataclass default, as in resolve_settings.
         defaults = asdict(GASettings())
-        for key in ("pop_size", "islands", "seed", "symmetry"):
+        for key in (f.name for f in fields(GASettings) if f.name != "generations"):
             was = previous.get(key, defaults[key])
             if getattr(settings, key) != was:
                 raise ConfigError(

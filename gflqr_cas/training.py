@@ -50,6 +50,9 @@ from .engine import BatchResult, Engine
 from .fuzzy import TreeShape, decode
 from .genome import Genome, check_symmetry
 from .scenarios import Case, case_arrays
+from .search import coordinate_sweep, local_search, mirror_pairs, representatives
+
+__all__ = ["PRESETS", "Evaluator", "GASettings", "GAState", "GeneticAlgorithm", "local_search"]
 
 if not hasattr(creator, "GflqrFitness"):
     creator.create("GflqrFitness", base.Fitness, weights=(-1.0,))
@@ -71,6 +74,12 @@ class GASettings:
     # The search space: the full chromosome, or a mirror-symmetric tree
     # (:mod:`gflqr_cas.genome`).
     symmetry: str = "none"
+    # With a symmetric genome, run one case of each mirror pair (the other's cost is
+    # the same): half the closed-loop runs per evaluation. Off for the paper's GA.
+    mirror_cases: bool = False
+    # Memetic step: every ``local_every`` generations one coordinate-descent sweep
+    # (:func:`gflqr_cas.search.coordinate_sweep`) on the run's best; 0 = never.
+    local_every: int = 0
 
     def __post_init__(self) -> None:
         check_symmetry(self.symmetry)
@@ -78,11 +87,28 @@ class GASettings:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.local_every, int) or self.local_every < 0:
+            raise ValueError(f"local_every must be a non-negative integer, got {self.local_every!r}")
+        if not isinstance(self.mirror_cases, bool):
+            raise ValueError(f"mirror_cases must be true or false, got {self.mirror_cases!r}")
+        if self.mirror_cases and self.symmetry == "none":
+            raise ValueError("mirror_cases needs a mirror-symmetric genome (symmetry odd or even)")
         if self.pop_size < 4:
             raise ValueError(f"pop_size must be at least 4, got {self.pop_size}")
 
 
 PRESETS: dict[str, GASettings] = {
+    # The default run (sizes measured in docs/design.md, "Training search"): large
+    # islands, mirror-symmetric trees scored on one case per mirror pair, and a
+    # coordinate-descent sweep on the best every few generations.
+    "default": GASettings(
+        pop_size=112,
+        islands=4,
+        generations=600,
+        symmetry="odd",
+        mirror_cases=True,
+        local_every=10,
+    ),
     # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
     # baseline for the paper's arm ships with the package), and below 1 (better than
     # per-case optimal static LQR on average). It searches mirror-symmetric trees:
@@ -108,6 +134,9 @@ class IslandState:
     best_history: list[float] = field(default_factory=list)
     stagnant: int = 0  # generations since the island's best last improved by > 1e-5
     stagnant_ref: float = float("inf")  # the best score at that improvement
+    # Score of the island's best when a local-search sweep last failed to improve it
+    # (that chromosome is a local optimum: sweeping it again would waste evaluations).
+    polished: float = float("inf")
 
 
 @dataclass
@@ -141,6 +170,7 @@ class Evaluator:
         engine: Engine | None = None,
         map: Map | None = None,
         chunk: int = 1024,
+        mirror: bool = False,
     ) -> None:
         self.shape = shape
         self.engine = engine or Engine(gflqr_steps(system, shape), system.cfg.sim, system.tau_max)
@@ -150,21 +180,31 @@ class Evaluator:
             raise ValueError("the baseline does not match the cases")
         self.map = map
         self.chunk = chunk
+        # ``mirror``: only for mirror-symmetric trees, and only where the mirror map is
+        # a symmetry of the plant (no gravity).
+        if mirror and not any(g != 0.0 for g in system.cfg.plant.gravity):
+            self.rep, self.column = representatives(mirror_pairs(cases, self.ref))
+        else:
+            self.rep, self.column = np.arange(len(cases)), np.arange(len(cases))
 
     def ratios(self, genes: np.ndarray) -> np.ndarray:
         """``J / J_LQR*`` per (chromosome, case)."""
         g = np.atleast_2d(genes)
         vecs = np.array([decode(self.shape, row).to_vector() for row in g])
-        n_ind, n_cases = len(g), len(self.x0)
+        n_ind, n_cases = len(g), len(self.rep)
+        n_runs = n_ind * n_cases
+        # Small batches (a local-search step) still use every thread; results do not
+        # depend on the chunking.
+        chunk = max(1, min(self.chunk, -(-n_runs // max(1, self.engine.threads))))
         res = self.engine.run(
-            np.tile(self.x0, (n_ind, 1)),
-            np.tile(self.xs, (n_ind, 1)),
+            np.tile(self.x0[self.rep], (n_ind, 1)),
+            np.tile(self.xs[self.rep], (n_ind, 1)),
             np.repeat(vecs, n_cases, axis=0),
             np.ones(self.engine.nplant),
-            chunk=self.chunk,
+            chunk=chunk,
             map=self.map,
         )
-        return res.cost.reshape(n_ind, n_cases) / self.ref
+        return res.cost.reshape(n_ind, n_cases)[:, self.column] / self.ref
 
     def __call__(self, genes: np.ndarray) -> np.ndarray:
         """Scores (lower is better) of a batch of chromosomes."""
@@ -213,6 +253,10 @@ class GeneticAlgorithm:
         # Floor of the per-gene mutation rate: about one gene per child.
         self.rate_min = 1.0 / self.n_genes
         self.patience = 25
+        # Bound genes come last in every genome (see Genome): they step on a fine grid.
+        bounds = shape.param_slices["bounds"]
+        self.is_bound = np.zeros(self.n_genes, dtype=bool)
+        self.is_bound[self.genome.source[bounds]] = True
 
     def evaluate(self, genes: np.ndarray) -> np.ndarray:
         """Scores of searched chromosomes (rows)."""
@@ -354,6 +398,8 @@ class GeneticAlgorithm:
         if len(state.islands) > 1 and state.since_migration >= state.migration_interval:
             self._migrate(state)
         self._adapt_migration(state)
+        if self.settings.local_every and state.generation % self.settings.local_every == 0:
+            self._local_step(state, rng)
         state.rng_state = rng.bit_generator.state
         best_isl = min(range(len(state.islands)), key=lambda i: state.islands[i].scores.min())
         isl = state.islands[best_isl]
@@ -363,6 +409,31 @@ class GeneticAlgorithm:
             state.best_genes = isl.genes[j].copy()
         self._record(state)
         return state
+
+    def _local_step(self, state: GAState, rng: np.random.Generator) -> None:
+        """Memetic step: one coordinate-descent sweep on the best unpolished island best.
+
+        The improved chromosome replaces the one it came from, so the island breeds
+        from it; a sweep that finds nothing marks that island's best as a local optimum.
+        """
+        open_ = [isl for isl in state.islands if isl.scores.min() != isl.polished]
+        if not open_:
+            return
+        isl = min(open_, key=lambda i: float(i.scores.min()))
+        j = int(np.argmin(isl.scores))
+        genes, score, n_eval = coordinate_sweep(
+            self.evaluate,
+            isl.genes[j],
+            float(isl.scores[j]),
+            self.card,
+            self.is_bound,
+            rng.permutation(self.n_genes),
+        )
+        state.evaluations += n_eval
+        if score < isl.scores[j]:
+            isl.genes[j], isl.scores[j] = genes, score
+        else:
+            isl.polished = score
 
     def _restart_genes(self, isl: IslandState, rng: np.random.Generator) -> np.ndarray:
         """Refill for a stagnant island: mutated copies of its best, a quarter random."""
@@ -579,7 +650,7 @@ def run_training(
     import time
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    evaluator = Evaluator(system, shape, cases, baseline, map=map)
+    evaluator = Evaluator(system, shape, cases, baseline, map=map, mirror=settings.mirror_cases)
     seeds = seed_chromosomes(shape, baseline, count=min(settings.islands, 4))
     ga = GeneticAlgorithm(shape, settings, evaluator, seeds=seeds)
     t0 = time.monotonic()
@@ -621,54 +692,3 @@ def run_training(
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return TrainOutcome(run_dir, state, interrupted, time.monotonic() - t0)
-
-
-def _alternatives(value: int, card: int, is_bound: bool) -> list[int]:
-    """Values a local search tries for one gene: every level, or nearby grid points."""
-    if not is_bound:
-        return [v for v in range(card) if v != value]
-    steps = (-10, -5, -2, -1, 1, 2, 5, 10)
-    return sorted({min(max(value + s, 0), card - 1) for s in steps} - {value})
-
-
-def local_search(
-    shape: TreeShape,
-    evaluate: Callable[[np.ndarray], np.ndarray],
-    genes: np.ndarray,
-    *,
-    sweeps: int = 3,
-    seed: int = 0,
-    progress: Callable[[int, int, float], None] | None = None,
-) -> tuple[np.ndarray, float, list[float]]:
-    """Greedy coordinate descent on a chromosome (a memetic polish of the GA's best).
-
-    Each sweep visits every gene in a seeded random order, evaluates all of its
-    alternative values in one batch (every level of a consequent gene, nearby grid
-    points of a bound gene) and keeps the best if it lowers the score. Stops early
-    when a sweep improves nothing. Returns the chromosome, its score and the score
-    after each sweep.
-    """
-    rng = np.random.default_rng(seed)
-    card = shape.gene_cardinality
-    bound_start = shape.param_slices["bounds"].start
-    best = np.array(genes, dtype=np.int64).copy()
-    best_score = float(evaluate(best[None, :])[0])
-    history = [best_score]
-    for sweep in range(sweeps):
-        improved = False
-        for pos, k in enumerate(rng.permutation(len(best))):
-            alts = _alternatives(int(best[k]), int(card[k]), k >= bound_start)
-            if not alts:
-                continue
-            cands = np.repeat(best[None, :], len(alts), axis=0)
-            cands[:, k] = alts
-            scores = evaluate(cands)
-            j = int(np.argmin(scores))
-            if scores[j] < best_score - 1e-12:
-                best, best_score, improved = cands[j].copy(), float(scores[j]), True
-            if progress:
-                progress(sweep * len(best) + pos + 1, sweeps * len(best), best_score)
-        history.append(best_score)
-        if not improved:
-            break
-    return best, best_score, history

@@ -1,0 +1,148 @@
+"""Search helpers beside the GA: mirror-pair case reduction and coordinate descent.
+
+Mirror pairs
+    The 88 training cases are 44 mirror-image pairs (``docs/conventions.md §3``; see
+    :mod:`gflqr_cas.genome`). A mirror-symmetric tree (``odd`` or ``even``) treats both
+    cases of a pair alike, so its cost on one is its cost on the other (to rounding:
+    measured 3e-15 for settled runs): the search needs one case per pair, half the
+    closed-loop runs. :func:`mirror_pairs` finds the pairs from the cases themselves
+    and checks the baseline agrees, so nothing is assumed about the case grid.
+Coordinate descent
+    :func:`coordinate_sweep` visits each gene in a given order, tries all its
+    alternatives in one batch and keeps the best if it lowers the score: the memetic
+    step of the default search and the ``polish`` command's loop
+    (:func:`local_search`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from .fuzzy import TreeShape
+from .scenarios import Case
+
+Score = Callable[[np.ndarray], np.ndarray]
+
+#: Steps a bound gene (an index into the fine bounds grid) tries around its value.
+BOUND_STEPS = (-10, -5, -2, -1, 1, 2, 5, 10)
+
+
+def mirror_pairs(
+    cases: Sequence[Case], reference: np.ndarray | None = None, rtol: float = 1e-9
+) -> np.ndarray:
+    """The mirror image of each case: index ``m[i]``, or ``i`` when it has none.
+
+    Case ``j`` mirrors case ``i`` when ``x → −x`` followed by a shift of joint 1 maps
+    one onto the other: the joint-1 moves are opposite, the joint-2 start and target
+    negated (the dynamics and the tree see joint 1 only through its error). With
+    ``reference`` (per-case baseline costs), a pair whose costs differ by more than
+    ``rtol`` is not used.
+    """
+    n = len(cases)
+    out = np.arange(n)
+    if n == 0 or len(cases[0].start) != 2:
+        return out
+    key = np.array(
+        [[c.target[0] - c.start[0], c.start[1], c.target[1]] for c in cases], dtype=float
+    )
+    for i in range(n):
+        hits = np.flatnonzero(np.all(np.isclose(key, -key[i], atol=1e-9, rtol=0.0), axis=1))
+        hits = hits[hits != i]
+        if len(hits) != 1:
+            continue
+        j = int(hits[0])
+        if reference is not None and not np.isclose(
+            reference[i], reference[j], rtol=rtol, atol=0.0
+        ):
+            continue
+        out[i] = j
+    # Keep only pairs both of whose members agree.
+    bad = out[out] != np.arange(n)
+    out[bad] = np.flatnonzero(bad)
+    return out
+
+
+def representatives(mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cases to run (the first of each pair) and, per case, its column among them."""
+    lead = np.minimum(np.arange(len(mirror)), mirror)
+    rep, column = np.unique(lead, return_inverse=True)
+    return rep, column
+
+
+def alternatives(value: int, card: int, is_bound: bool) -> list[int]:
+    """Values a local search tries for one gene: every level, or nearby grid points."""
+    if not is_bound:
+        return [v for v in range(card) if v != value]
+    return sorted({min(max(value + s, 0), card - 1) for s in BOUND_STEPS} - {value})
+
+
+def coordinate_sweep(
+    evaluate: Score,
+    genes: np.ndarray,
+    score: float,
+    card: np.ndarray,
+    is_bound: np.ndarray,
+    order: np.ndarray,
+    progress: Callable[[int, float], None] | None = None,
+) -> tuple[np.ndarray, float, int]:
+    """One greedy sweep over the genes in ``order``; first improvement per gene.
+
+    Returns the chromosome, its score and the number of chromosomes evaluated.
+    """
+    best = np.array(genes, dtype=np.int64).copy()
+    evaluations = 0
+    for pos, k in enumerate(order):
+        alts = alternatives(int(best[k]), int(card[k]), bool(is_bound[k]))
+        if alts:
+            cands = np.repeat(best[None, :], len(alts), axis=0)
+            cands[:, k] = alts
+            scores = evaluate(cands)
+            evaluations += len(alts)
+            j = int(np.argmin(scores))
+            if scores[j] < score - 1e-12:
+                best, score = cands[j].copy(), float(scores[j])
+        if progress:
+            progress(pos + 1, score)
+    return best, score, evaluations
+
+
+def local_search(
+    shape: TreeShape,
+    evaluate: Score,
+    genes: np.ndarray,
+    *,
+    sweeps: int = 3,
+    seed: int = 0,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> tuple[np.ndarray, float, list[float]]:
+    """Greedy coordinate descent on a full chromosome (the ``polish`` command).
+
+    Each sweep visits every gene in a seeded random order, evaluates all of its
+    alternative values in one batch (every level of a consequent gene, nearby grid
+    points of a bound gene) and keeps the best if it lowers the score. Stops early
+    when a sweep improves nothing. Returns the chromosome, its score and the score
+    after each sweep.
+    """
+    rng = np.random.default_rng(seed)
+    card = shape.gene_cardinality
+    is_bound = np.arange(shape.n_genes) >= shape.param_slices["bounds"].start
+    best = np.array(genes, dtype=np.int64).copy()
+    best_score = float(evaluate(best[None, :])[0])
+    history = [best_score]
+    n = len(best)
+    for sweep in range(sweeps):
+        before = best_score
+
+        def report(done: int, s: float, sweep: int = sweep) -> None:
+            if progress:
+                progress(sweep * n + done, sweeps * n, s)
+
+        best, best_score, _ = coordinate_sweep(
+            evaluate, best, best_score, card, is_bound, rng.permutation(n), report
+        )
+        history.append(best_score)
+        if not best_score < before:
+            break
+    return best, best_score, history
