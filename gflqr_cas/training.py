@@ -88,7 +88,9 @@ class GASettings:
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if not isinstance(self.local_every, int) or self.local_every < 0:
-            raise ValueError(f"local_every must be a non-negative integer, got {self.local_every!r}")
+            raise ValueError(
+                f"local_every must be a non-negative integer, got {self.local_every!r}"
+            )
         if not isinstance(self.mirror_cases, bool):
             raise ValueError(f"mirror_cases must be true or false, got {self.mirror_cases!r}")
         if self.mirror_cases and self.symmetry == "none":
