@@ -4,9 +4,10 @@ Mirror pairs
     The 88 training cases are 44 mirror-image pairs (``docs/conventions.md §3``; see
     :mod:`gflqr_cas.genome`). A mirror-symmetric tree (``odd`` or ``even``) treats both
     cases of a pair alike, so its cost on one is its cost on the other (to rounding:
-    measured 3e-15 for settled runs): the search needs one case per pair, half the
-    closed-loop runs. :func:`mirror_pairs` finds the pairs from the cases themselves
-    and checks the baseline agrees, so nothing is assumed about the case grid.
+    measured 3e-15 for settled runs): the search needs one case per pair (40 of the
+    88, as some pairs are also shifts of each other), under half the closed-loop runs.
+    :func:`mirror_classes` finds the classes from the cases themselves and checks the
+    baseline agrees, so nothing is assumed about the case grid.
 Coordinate descent
     :func:`coordinate_sweep` visits each gene in a given order, tries all its
     alternatives in one batch and keeps the best if it lowers the score: the memetic
@@ -29,44 +30,40 @@ Score = Callable[[np.ndarray], np.ndarray]
 BOUND_STEPS = (-10, -5, -2, -1, 1, 2, 5, 10)
 
 
-def mirror_pairs(
+def mirror_classes(
     cases: Sequence[Case], reference: np.ndarray | None = None, rtol: float = 1e-9
 ) -> np.ndarray:
-    """The mirror image of each case: index ``m[i]``, or ``i`` when it has none.
+    """Per case, the first case that is the same problem under the mirror map or a shift.
 
-    Case ``j`` mirrors case ``i`` when ``x → −x`` followed by a shift of joint 1 maps
-    one onto the other: the joint-1 moves are opposite, the joint-2 start and target
-    negated (the dynamics and the tree see joint 1 only through its error). With
-    ``reference`` (per-case baseline costs), a pair whose costs differ by more than
-    ``rtol`` is not used.
+    The dynamics and the tree see joint 1 only through its error, so two cases are the
+    same problem when their joint-1 moves are equal and their joint-2 start and target
+    are too (a shift of joint 1), and a mirror-symmetric tree also treats alike the
+    image under ``x → −x`` (every one of the three negated). In the default grid that
+    makes 36 mirror pairs and 4 classes of four (the cases that do not move joint 1).
+    With ``reference`` (per-case baseline costs), a class whose costs differ by more
+    than ``rtol`` is not used (each of its cases stands alone).
     """
     n = len(cases)
-    out = np.arange(n)
+    lead = np.arange(n)
     if n == 0 or len(cases[0].start) != 2:
-        return out
+        return lead
     key = np.array(
         [[c.target[0] - c.start[0], c.start[1], c.target[1]] for c in cases], dtype=float
     )
     for i in range(n):
-        hits = np.flatnonzero(np.all(np.isclose(key, -key[i], atol=1e-9, rtol=0.0), axis=1))
-        hits = hits[hits != i]
-        if len(hits) != 1:
-            continue
-        j = int(hits[0])
-        if reference is not None and not np.isclose(
-            reference[i], reference[j], rtol=rtol, atol=0.0
+        same = np.isclose(key, key[i], atol=1e-9, rtol=0.0).all(axis=1)
+        same |= np.isclose(key, -key[i], atol=1e-9, rtol=0.0).all(axis=1)
+        group = np.flatnonzero(same)
+        if reference is not None and not np.allclose(
+            reference[group], reference[i], rtol=rtol, atol=0.0
         ):
             continue
-        out[i] = j
-    # Keep only pairs both of whose members agree.
-    bad = out[out] != np.arange(n)
-    out[bad] = np.flatnonzero(bad)
-    return out
+        lead[i] = group.min()
+    return lead
 
 
-def representatives(mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cases to run (the first of each pair) and, per case, its column among them."""
-    lead = np.minimum(np.arange(len(mirror)), mirror)
+def representatives(lead: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cases to run (one per class) and, per case, its class's column among them."""
     rep, column = np.unique(lead, return_inverse=True)
     return rep, column
 

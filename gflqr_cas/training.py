@@ -50,7 +50,7 @@ from .engine import BatchResult, Engine
 from .fuzzy import TreeShape, decode
 from .genome import Genome, check_symmetry
 from .scenarios import Case, case_arrays
-from .search import coordinate_sweep, local_search, mirror_pairs, representatives
+from .search import coordinate_sweep, local_search, mirror_classes, representatives
 
 __all__ = ["PRESETS", "Evaluator", "GASettings", "GAState", "GeneticAlgorithm", "local_search"]
 
@@ -75,7 +75,8 @@ class GASettings:
     # (:mod:`gflqr_cas.genome`).
     symmetry: str = "none"
     # With a symmetric genome, run one case of each mirror pair (the other's cost is
-    # the same): half the closed-loop runs per evaluation. Off for the paper's GA.
+    # the same): half the closed-loop runs per evaluation. Off for the paper's GA;
+    # ignored with symmetry "none" (a full tree treats mirror cases differently).
     mirror_cases: bool = False
     # Memetic step: every ``local_every`` generations one coordinate-descent sweep
     # (:func:`gflqr_cas.search.coordinate_sweep`) on the run's best; 0 = never.
@@ -93,8 +94,6 @@ class GASettings:
             )
         if not isinstance(self.mirror_cases, bool):
             raise ValueError(f"mirror_cases must be true or false, got {self.mirror_cases!r}")
-        if self.mirror_cases and self.symmetry == "none":
-            raise ValueError("mirror_cases needs a mirror-symmetric genome (symmetry odd or even)")
         if self.pop_size < 4:
             raise ValueError(f"pop_size must be at least 4, got {self.pop_size}")
 
@@ -185,7 +184,7 @@ class Evaluator:
         # ``mirror``: only for mirror-symmetric trees, and only where the mirror map is
         # a symmetry of the plant (no gravity).
         if mirror and not any(g != 0.0 for g in system.cfg.plant.gravity):
-            self.rep, self.column = representatives(mirror_pairs(cases, self.ref))
+            self.rep, self.column = representatives(mirror_classes(cases, self.ref))
         else:
             self.rep, self.column = np.arange(len(cases)), np.arange(len(cases))
 
@@ -652,7 +651,14 @@ def run_training(
     import time
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    evaluator = Evaluator(system, shape, cases, baseline, map=map, mirror=settings.mirror_cases)
+    evaluator = Evaluator(
+        system,
+        shape,
+        cases,
+        baseline,
+        map=map,
+        mirror=settings.mirror_cases and settings.symmetry != "none",
+    )
     seeds = seed_chromosomes(shape, baseline, count=min(settings.islands, 4))
     ga = GeneticAlgorithm(shape, settings, evaluator, seeds=seeds)
     t0 = time.monotonic()

@@ -145,11 +145,13 @@ def test_bad_train_arguments_give_one_line_errors(tmp_path, capsys) -> None:
     assert "not a training run directory" in capsys.readouterr().err
 
 
-def test_quick_preset_is_the_default() -> None:
+def test_default_preset_is_the_default() -> None:
     from gflqr_cas.pipeline import resolve_settings
     from gflqr_cas.training import PRESETS
 
-    assert resolve_settings(None, {}, None) == PRESETS["quick"]
+    assert resolve_settings(None, {}, None) == PRESETS["default"]
+    assert resolve_settings("quick", {}, None) == PRESETS["quick"]
+    assert PRESETS["paper"].local_every == 0 and not PRESETS["paper"].mirror_cases
     paper = resolve_settings("paper", {}, None)
     assert (paper.pop_size, paper.islands, paper.generations) == (112, 4, 1500)
     assert resolve_settings("paper", {"generations": 10}, None).generations == 10
@@ -207,3 +209,104 @@ def test_resume_of_a_run_that_predates_symmetry(tmp_path) -> None:
     (run / "config.json").write_text(json.dumps(meta))
     assert main(["train", "--resume", str(run), "--generations", "3"]) == 0
     assert _history(run) == _history(ref)
+
+
+def test_mirror_classes_of_the_training_cases() -> None:
+    """(0,0)->(a,b) is (180,0)->(180-a,-b) mirrored; with a = 0 also (0,0)->(0,-b)."""
+    from gflqr_cas.baseline import Baseline
+    from gflqr_cas.scenarios import training_cases
+    from gflqr_cas.search import mirror_classes, representatives
+
+    cases = training_cases()
+    lead = mirror_classes(cases)
+    label = {c.label: c.index for c in cases}
+    for c in cases[:44]:
+        s, t = np.degrees(c.start), np.degrees(c.target)
+        assert (s == 0).all()
+        twin = label[f"(180,0)->({180 - t[0]:g},{-t[1] + 0:g})"]
+        assert lead[twin] == lead[c.index] == min(lead[twin], c.index)
+        if t[0] == 0:
+            assert lead[label[f"(0,0)->(0,{-t[1] + 0:g})"]] == lead[c.index]
+    rep, column = representatives(lead)
+    assert len(rep) == 36 + 4
+    assert np.array_equal(rep[column], lead)
+    # The shipped baseline (found without any symmetry assumed) agrees within classes.
+    import json
+    from importlib import resources
+
+    table = json.loads(
+        (resources.files("gflqr_cas") / "data" / "baseline_planar2dof.json").read_text()
+    )
+    cost = np.asarray(Baseline.from_json(table).cost)
+    np.testing.assert_allclose(cost, cost[lead], rtol=1e-9)
+    assert np.array_equal(mirror_classes(cases, cost), lead)
+    broken = cost.copy()
+    broken[0] *= 1.1
+    alone = mirror_classes(cases, broken)
+    assert alone[0] == 0 and (alone == 0).sum() == 1
+    assert np.array_equal(alone[lead != 0], lead[lead != 0])
+
+
+def test_mirror_cases_score_a_symmetric_tree_as_all_cases_do() -> None:
+    """Half the runs, the same ratios: a mirror-symmetric tree on one case per pair."""
+    from gflqr_cas.baseline import compute_baseline
+    from gflqr_cas.dynamics import build_system
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import Genome
+    from gflqr_cas.scenarios import training_cases
+    from gflqr_cas.training import Evaluator, seed_chromosomes
+
+    system = build_system()
+    cases = training_cases()
+    base = compute_baseline(system, cases)
+    shape = TreeShape()
+    genome = Genome(shape, "odd")
+    genes = genome.expand(genome.reduce(seed_chromosomes(shape, base, 2)))
+    full = Evaluator(system, shape, cases, base)
+    half = Evaluator(system, shape, cases, base, engine=full.engine, mirror=True)
+    assert len(half.rep) == 40
+    got, want = half.ratios(genes), full.ratios(genes)
+    # Runs that settle agree to rounding; runs that never settle (ratio > 3 here) run
+    # all 599 steps and amplify the rounding of the mirrored start to ~1e-8.
+    settled = want < 3.0
+    np.testing.assert_allclose(got[settled], want[settled], rtol=1e-12)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+
+
+def test_memetic_run_resumes_bit_identically(tmp_path) -> None:
+    """The local-search step (and its 'polished' marks) survive a checkpoint."""
+    toml = tmp_path / "meme.toml"
+    toml.write_text("[train]\nlocal_every = 2\nsymmetry = 'odd'\n")
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    assert _train(whole, 6, "--config", str(toml)) == 0
+    assert _train(split, 3, "--config", str(toml)) == 0
+    assert main(["train", "--resume", str(split), "--generations", "6"]) == 0
+    rows = _history(whole)
+    assert rows == _history(split)
+    best = [float(r["best"]) for r in rows]
+    assert all(b2 <= b1 for b1, b2 in itertools.pairwise(best))
+    # Generation 2's sweep evaluates more than generation 1's children alone.
+    evals = [int(r["evaluations"]) for r in rows]
+    steps = np.diff(evals)
+    assert steps[1] > steps[0]
+
+
+def test_coordinate_sweep_takes_first_improvements_in_order() -> None:
+    """On a separable score one sweep reaches every gene's optimum; it never worsens."""
+    from gflqr_cas.search import coordinate_sweep
+
+    rng = np.random.default_rng(3)
+    card = np.array([3, 7, 7, 81, 81])
+    is_bound = np.array([False, False, False, True, True])
+    target = np.array([2, 0, 6, 40, 12])
+    start = np.array([0, 3, 3, 45, 14])
+
+    def score(g: np.ndarray) -> np.ndarray:
+        return np.abs(np.atleast_2d(g) - target).sum(axis=1).astype(float)
+
+    genes, s, n_eval = coordinate_sweep(
+        score, start, float(score(start)[0]), card, is_bound, rng.permutation(5)
+    )
+    assert np.array_equal(genes, target) and s == 0.0
+    # Consequent genes try every other level, a bound gene its 8 grid steps.
+    assert n_eval == 2 + 6 + 6 + 8 + 8
