@@ -7,6 +7,12 @@ and prints the ratio J / J_LQR* it reaches, beside a controller's ratio on the
 same case if ``--controller`` is given. A single tree for all 88 cases cannot beat
 these specialists on average (up to the GA's own shortfall), so their mean bounds
 what a full training can reach against this baseline.
+
+``--all`` trains one specialist per mirror class instead (40 of the 88 cases; the
+mirror image of a specialist is the specialist of the mirrored case, see
+:func:`gflqr_cas.search.mirror_classes`) and prints the bound over all 88 cases.
+``--local-every N`` adds the memetic sweep to each specialist's GA (a tighter bound
+for the same generations); ``--first N`` stops after N of the picked cases.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from gflqr_cas.dynamics import build_system
 from gflqr_cas.engine import Engine
 from gflqr_cas.fuzzy import TreeShape
 from gflqr_cas.scenarios import training_cases
+from gflqr_cas.search import mirror_classes, representatives
 from gflqr_cas.training import Evaluator, GASettings, GeneticAlgorithm, seed_chromosomes
 
 
@@ -32,6 +39,11 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=4, help="Train on every N-th case.")
     ap.add_argument("--generations", type=int, default=1000)
     ap.add_argument("--controller", help="A controller file to compare with, case by case.")
+    ap.add_argument(
+        "--all", action="store_true", help="Every mirror class (the bound over all 88 cases)."
+    )
+    ap.add_argument("--local-every", type=int, default=0, help="Memetic sweep every N gens.")
+    ap.add_argument("--first", type=int, help="Only the first N picked cases.")
     args = ap.parse_args()
     system = build_system()
     cases = training_cases()
@@ -42,14 +54,22 @@ def main() -> None:
     if args.controller:
         ctrl = load_controller(args.controller)
         general = Evaluator(system, shape, cases, base, engine=engine).ratios(ctrl.genes)[0]
-    picked = list(range(0, len(cases), args.every))
+    lead = mirror_classes(cases, np.asarray(base.cost))
+    rep, column = representatives(lead)
+    picked = [int(i) for i in rep] if args.all else list(range(0, len(cases), args.every))
+    picked = picked[: args.first]
     best = []
     for i in picked:
         t0 = time.perf_counter()
         one = replace(base, cost=base.cost[i : i + 1], log10_q=base.log10_q[i : i + 1])
         evaluate = Evaluator(system, shape, [cases[i]], one, engine=engine)
         settings = GASettings(
-            pop_size=32, islands=4, generations=args.generations, seed=i, symmetry="none"
+            pop_size=32,
+            islands=4,
+            generations=args.generations,
+            seed=i,
+            symmetry="none",
+            local_every=args.local_every,
         )
         ga = GeneticAlgorithm(shape, settings, evaluate, seeds=seed_chromosomes(shape, one, 1))
         state = ga.initial_state()
@@ -66,6 +86,16 @@ def main() -> None:
     if general is not None:
         line += f", controller {np.mean(general[picked]):.4f}"
     print(line)
+    if args.all and len(picked) == len(rep):
+        # Each class's specialist (mirrored or shifted) serves every case of the class.
+        per_case = np.asarray(best)[column]
+        line = (
+            f"bound over all {len(cases)} cases: {per_case.mean():.4f}, "
+            f"{int(np.sum(per_case < 1.0))} below 1"
+        )
+        if general is not None:
+            line += f"; controller {np.mean(general):.4f}, {int(np.sum(general < 1.0))} below 1"
+        print(line)
 
 
 if __name__ == "__main__":

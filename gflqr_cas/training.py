@@ -78,8 +78,10 @@ class GASettings:
     # the same): half the closed-loop runs per evaluation. Off for the paper's GA;
     # ignored with symmetry "none" (a full tree treats mirror cases differently).
     mirror_cases: bool = False
-    # Memetic step: every ``local_every`` generations one coordinate-descent sweep
-    # (:func:`gflqr_cas.search.coordinate_sweep`) on the run's best; 0 = never.
+    # Memetic step: once the run's best has not improved for ``local_every``
+    # generations, one coordinate-descent sweep (:func:`gflqr_cas.search.coordinate_sweep`)
+    # on the best island best not yet known to be a local optimum, and again every
+    # ``local_every`` generations while it stays stuck; 0 = never.
     local_every: int = 0
 
     def __post_init__(self) -> None:
@@ -156,6 +158,8 @@ class GAState:
     # Wall time spent in generations, over every session of the run (checkpoints from
     # before this field read the class default).
     seconds: float = 0.0
+    # Generations since the run's best last improved (the memetic step's trigger).
+    since_best: int = 0
 
 
 class Evaluator:
@@ -399,17 +403,29 @@ class GeneticAlgorithm:
         if len(state.islands) > 1 and state.since_migration >= state.migration_interval:
             self._migrate(state)
         self._adapt_migration(state)
-        if self.settings.local_every and state.generation % self.settings.local_every == 0:
+        state.since_best = 0 if self._update_best(state) else state.since_best + 1
+        every = self.settings.local_every
+        if every and state.since_best >= every and state.since_best % every == 0:
+            # Only once the GA stalls: sweeping early makes one chromosome far better
+            # than the rest, migration spreads it and the islands collapse onto it
+            # (docs/design.md, "Training search").
             self._local_step(state, rng)
+            if self._update_best(state):
+                state.since_best = 0
         state.rng_state = rng.bit_generator.state
-        best_isl = min(range(len(state.islands)), key=lambda i: state.islands[i].scores.min())
-        isl = state.islands[best_isl]
+        self._record(state)
+        return state
+
+    @staticmethod
+    def _update_best(state: GAState) -> bool:
+        """Take the islands' best into the run's best; whether that improved it."""
+        isl = min(state.islands, key=lambda i: float(i.scores.min()))
         j = int(np.argmin(isl.scores))
         if isl.scores[j] < state.best_score:
             state.best_score = float(isl.scores[j])
             state.best_genes = isl.genes[j].copy()
-        self._record(state)
-        return state
+            return True
+        return False
 
     def _local_step(self, state: GAState, rng: np.random.Generator) -> None:
         """Memetic step: one coordinate-descent sweep on the best unpolished island best.

@@ -274,21 +274,20 @@ def test_mirror_cases_score_a_symmetric_tree_as_all_cases_do() -> None:
 
 
 def test_memetic_run_resumes_bit_identically(tmp_path) -> None:
-    """The local-search step (and its 'polished' marks) survive a checkpoint."""
+    """The local-search step (its trigger and 'polished' marks) survives a checkpoint."""
     toml = tmp_path / "meme.toml"
-    toml.write_text("[train]\nlocal_every = 2\nsymmetry = 'odd'\n")
+    toml.write_text("[train]\nlocal_every = 1\nsymmetry = 'odd'\n")
     whole, split = tmp_path / "whole", tmp_path / "split"
-    assert _train(whole, 6, "--config", str(toml)) == 0
-    assert _train(split, 3, "--config", str(toml)) == 0
-    assert main(["train", "--resume", str(split), "--generations", "6"]) == 0
+    assert _train(whole, 8, "--config", str(toml)) == 0
+    assert _train(split, 4, "--config", str(toml)) == 0
+    assert main(["train", "--resume", str(split), "--generations", "8"]) == 0
     rows = _history(whole)
     assert rows == _history(split)
     best = [float(r["best"]) for r in rows]
     assert all(b2 <= b1 for b1, b2 in itertools.pairwise(best))
-    # Generation 2's sweep evaluates more than generation 1's children alone.
-    evals = [int(r["evaluations"]) for r in rows]
-    steps = np.diff(evals)
-    assert steps[1] > steps[0]
+    # Children alone are 2 islands x 3 per generation; the sweeps add to that.
+    steps = np.diff([int(r["evaluations"]) for r in rows])
+    assert steps.min() == 6 and steps.max() > 6
 
 
 def test_coordinate_sweep_takes_first_improvements_in_order() -> None:
