@@ -107,10 +107,10 @@ PRESETS: dict[str, GASettings] = {
     "default": GASettings(
         pop_size=112,
         islands=4,
-        generations=600,
+        generations=1000,
         symmetry="odd",
         mirror_cases=True,
-        local_every=10,
+        local_every=5,
     ),
     # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
     # baseline for the paper's arm ships with the package), and below 1 (better than
