@@ -78,10 +78,10 @@ class GASettings:
     # the same): half the closed-loop runs per evaluation. Off for the paper's GA;
     # ignored with symmetry "none" (a full tree treats mirror cases differently).
     mirror_cases: bool = False
-    # Memetic step: once the run's best has not improved for ``local_every``
-    # generations, one coordinate-descent sweep (:func:`gflqr_cas.search.coordinate_sweep`)
-    # on the best island best not yet known to be a local optimum, and again every
-    # ``local_every`` generations while it stays stuck; 0 = never.
+    # Memetic step: once the run's best has improved by less than 0.1 % over the last
+    # ``local_every`` generations, one coordinate-descent sweep
+    # (:func:`gflqr_cas.search.coordinate_sweep`) on the best island best not yet known
+    # to be a local optimum, at most one every ``local_every`` generations; 0 = never.
     local_every: int = 0
 
     def __post_init__(self) -> None:
@@ -158,8 +158,8 @@ class GAState:
     # Wall time spent in generations, over every session of the run (checkpoints from
     # before this field read the class default).
     seconds: float = 0.0
-    # Generations since the run's best last improved (the memetic step's trigger).
-    since_best: int = 0
+    # Generations since the last memetic sweep (or the start).
+    since_local: int = 0
 
 
 class Evaluator:
@@ -403,29 +403,30 @@ class GeneticAlgorithm:
         if len(state.islands) > 1 and state.since_migration >= state.migration_interval:
             self._migrate(state)
         self._adapt_migration(state)
-        state.since_best = 0 if self._update_best(state) else state.since_best + 1
+        self._update_best(state)
+        state.since_local += 1
         every = self.settings.local_every
-        if every and state.since_best >= every and state.since_best % every == 0:
-            # Only once the GA stalls: sweeping early makes one chromosome far better
-            # than the rest, migration spreads it and the islands collapse onto it
-            # (docs/design.md, "Training search").
-            self._local_step(state, rng)
-            if self._update_best(state):
-                state.since_best = 0
+        if every and state.since_local >= every and len(state.history) >= every:
+            # Only once the GA crawls: sweeping while it still moves fast makes one
+            # chromosome far better than the rest, migration spreads it and the islands
+            # collapse onto it (docs/design.md, "Training search").
+            before = state.history[-every]["best"]  # ``every`` generations ago
+            if before - state.best_score < 1e-3 * state.best_score:
+                self._local_step(state, rng)
+                self._update_best(state)
+                state.since_local = 0
         state.rng_state = rng.bit_generator.state
         self._record(state)
         return state
 
     @staticmethod
-    def _update_best(state: GAState) -> bool:
-        """Take the islands' best into the run's best; whether that improved it."""
+    def _update_best(state: GAState) -> None:
+        """Take the islands' best into the run's best if it is better."""
         isl = min(state.islands, key=lambda i: float(i.scores.min()))
         j = int(np.argmin(isl.scores))
         if isl.scores[j] < state.best_score:
             state.best_score = float(isl.scores[j])
             state.best_genes = isl.genes[j].copy()
-            return True
-        return False
 
     def _local_step(self, state: GAState, rng: np.random.Generator) -> None:
         """Memetic step: one coordinate-descent sweep on the best unpolished island best.
