@@ -78,11 +78,13 @@ class GASettings:
     # the same): half the closed-loop runs per evaluation. Off for the paper's GA;
     # ignored with symmetry "none" (a full tree treats mirror cases differently).
     mirror_cases: bool = False
-    # Memetic step: once the run's best has improved by less than 0.1 % over the last
-    # ``local_every`` generations, one coordinate-descent sweep
+    # Memetic step: once the run's best has improved by less than ``local_stall``
+    # (relative) over the last ``local_every`` generations, one coordinate-descent sweep
     # (:func:`gflqr_cas.search.coordinate_sweep`) on the best island best not yet known
     # to be a local optimum, at most one every ``local_every`` generations; 0 = never.
+    # ``local_stall = inf`` sweeps every ``local_every`` generations.
     local_every: int = 0
+    local_stall: float = 1e-3
 
     def __post_init__(self) -> None:
         check_symmetry(self.symmetry)
@@ -94,6 +96,8 @@ class GASettings:
             raise ValueError(
                 f"local_every must be a non-negative integer, got {self.local_every!r}"
             )
+        if not self.local_stall >= 0:
+            raise ValueError(f"local_stall must be >= 0, got {self.local_stall!r}")
         if not isinstance(self.mirror_cases, bool):
             raise ValueError(f"mirror_cases must be true or false, got {self.mirror_cases!r}")
         if self.pop_size < 4:
@@ -411,7 +415,7 @@ class GeneticAlgorithm:
             # chromosome far better than the rest, migration spreads it and the islands
             # collapse onto it (docs/design.md, "Training search").
             before = state.history[-every]["best"]  # ``every`` generations ago
-            if before - state.best_score < 1e-3 * state.best_score:
+            if before - state.best_score < self.settings.local_stall * state.best_score:
                 self._local_step(state, rng)
                 self._update_best(state)
                 state.since_local = 0
