@@ -141,8 +141,8 @@ class IslandState:
     best_history: list[float] = field(default_factory=list)
     stagnant: int = 0  # generations since the island's best last improved by > 1e-5
     stagnant_ref: float = float("inf")  # the best score at that improvement
-    # Score of the island's best when a local-search sweep last failed to improve it
-    # (that chromosome is a local optimum: sweeping it again would waste evaluations).
+    # Score of the island's best when a sweep last started from it (sweeping it again
+    # would repeat that sweep's work).
     polished: float = float("inf")
 
 
@@ -164,6 +164,8 @@ class GAState:
     seconds: float = 0.0
     # Generations since the last memetic sweep (or the start).
     since_local: int = 0
+    # Whether ``best_genes`` came out of a sweep that found no further improvement.
+    best_polished: bool = False
 
 
 class Evaluator:
@@ -417,7 +419,6 @@ class GeneticAlgorithm:
             before = state.history[-every]["best"]  # ``every`` generations ago
             if before - state.best_score < self.settings.local_stall * state.best_score:
                 self._local_step(state, rng)
-                self._update_best(state)
                 state.since_local = 0
         state.rng_state = rng.bit_generator.state
         self._record(state)
@@ -431,31 +432,42 @@ class GeneticAlgorithm:
         if isl.scores[j] < state.best_score:
             state.best_score = float(isl.scores[j])
             state.best_genes = isl.genes[j].copy()
+            state.best_polished = False
 
     def _local_step(self, state: GAState, rng: np.random.Generator) -> None:
-        """Memetic step: one coordinate-descent sweep on the best unpolished island best.
+        """Polish step: one coordinate-descent sweep on the best unpolished island best.
 
-        The improved chromosome replaces the one it came from, so the island breeds
-        from it; a sweep that finds nothing marks that island's best as a local optimum.
+        The swept chromosome becomes the run's best if it beats it, but does not go
+        back into the island: fed back, it is far better than its island-mates,
+        migration carries it everywhere and all islands collapse onto that one local
+        optimum (docs/design.md, "Training search"). The island's best is marked as
+        swept, so the next sweep waits for the GA to find a new one.
         """
-        open_ = [isl for isl in state.islands if isl.scores.min() != isl.polished]
-        if not open_:
-            return
-        isl = min(open_, key=lambda i: float(i.scores.min()))
-        j = int(np.argmin(isl.scores))
+        ga_best = min(float(isl.scores.min()) for isl in state.islands)
+        if state.best_score < ga_best and not state.best_polished:
+            # The run's best is a swept chromosome that may still improve: go on.
+            start, start_score = state.best_genes, state.best_score
+        else:
+            open_ = [isl for isl in state.islands if isl.scores.min() != isl.polished]
+            if not open_:
+                return
+            isl = min(open_, key=lambda i: float(i.scores.min()))
+            j = int(np.argmin(isl.scores))
+            start, start_score = isl.genes[j], float(isl.scores[j])
+            isl.polished = start_score
         genes, score, n_eval = coordinate_sweep(
             self.evaluate,
-            isl.genes[j],
-            float(isl.scores[j]),
+            start,
+            start_score,
             self.card,
             self.is_bound,
             rng.permutation(self.n_genes),
         )
         state.evaluations += n_eval
-        if score < isl.scores[j]:
-            isl.genes[j], isl.scores[j] = genes, score
-        else:
-            isl.polished = score
+        if score < state.best_score:
+            state.best_score, state.best_genes, state.best_polished = score, genes, False
+        elif start_score == state.best_score:
+            state.best_polished = True
 
     def _restart_genes(self, isl: IslandState, rng: np.random.Generator) -> np.ndarray:
         """Refill for a stagnant island: mutated copies of its best, a quarter random."""
