@@ -418,7 +418,7 @@ class GeneticAlgorithm:
             # collapse onto it (docs/design.md, "Training search").
             before = state.history[-every]["best"]  # ``every`` generations ago
             if before - state.best_score < self.settings.local_stall * state.best_score:
-                self._local_step(state, rng)
+                self._local_step(state)
                 state.since_local = 0
         state.rng_state = rng.bit_generator.state
         self._record(state)
@@ -434,7 +434,7 @@ class GeneticAlgorithm:
             state.best_genes = isl.genes[j].copy()
             state.best_polished = False
 
-    def _local_step(self, state: GAState, rng: np.random.Generator) -> None:
+    def _local_step(self, state: GAState) -> None:
         """Polish step: one coordinate-descent sweep on the best unpolished island best.
 
         The swept chromosome becomes the run's best if it beats it, but does not go
@@ -461,7 +461,8 @@ class GeneticAlgorithm:
             start_score,
             self.card,
             self.is_bound,
-            rng.permutation(self.n_genes),
+            # Its own stream, so the islands evolve exactly as without sweeps.
+            np.random.default_rng([self.settings.seed, state.generation]).permutation(self.n_genes),
         )
         state.evaluations += n_eval
         if score < state.best_score:

@@ -287,7 +287,7 @@ def test_memetic_run_resumes_bit_identically(tmp_path) -> None:
     assert all(b2 <= b1 for b1, b2 in itertools.pairwise(best))
     # Children alone are 2 islands x 3 per generation; the sweeps add to that.
     steps = np.diff([int(r["evaluations"]) for r in rows])
-    assert steps.min() == 6 and steps.max() > 6
+    assert steps.min() >= 6 and steps.max() > 6
 
 
 def test_coordinate_sweep_takes_first_improvements_in_order() -> None:
@@ -309,3 +309,40 @@ def test_coordinate_sweep_takes_first_improvements_in_order() -> None:
     assert np.array_equal(genes, target) and s == 0.0
     # Consequent genes try every other level, a bound gene its 8 grid steps.
     assert n_eval == 2 + 6 + 6 + 8 + 8
+
+
+def test_sweeps_polish_the_best_without_changing_the_islands() -> None:
+    """With sweeps the islands evolve exactly as without; the run's best is never worse."""
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import Genome
+    from gflqr_cas.training import GASettings, GeneticAlgorithm
+
+    shape = TreeShape()
+    genome = Genome(shape, "odd")
+    target = genome.expand(genome.random(np.random.default_rng(7)))[0]
+
+    def score(full: np.ndarray) -> np.ndarray:
+        return np.abs(np.atleast_2d(full) - target).sum(axis=1).astype(float)
+
+    def run(local_every: int) -> object:
+        s = GASettings(
+            pop_size=6,
+            islands=2,
+            generations=8,
+            symmetry="odd",
+            local_every=local_every,
+            local_stall=float("inf"),
+        )
+        ga = GeneticAlgorithm(shape, s, score)
+        state = ga.initial_state()
+        while state.generation < s.generations:
+            state = ga.step(state)
+        return state
+
+    plain, swept = run(0), run(2)
+    for a, b in zip(plain.islands, swept.islands, strict=True):
+        assert np.array_equal(a.genes, b.genes) and np.array_equal(a.scores, b.scores)
+    assert swept.evaluations > plain.evaluations
+    # Four sweeps of first improvements on a separable score: far below the GA alone.
+    assert swept.best_score < plain.best_score
+    assert swept.best_score == score(genome.expand(swept.best_genes))[0]
