@@ -105,13 +105,15 @@ class GASettings:
 
 
 PRESETS: dict[str, GASettings] = {
-    # The default run (sizes measured in docs/design.md, "Training search"): large
-    # islands, mirror-symmetric trees scored on one case per mirror pair, and a
-    # coordinate-descent sweep on the best every few generations.
+    # The default run (docs/design.md, "Training search: what bought what"): the
+    # paper's island size on the odd-symmetric genome, scored on one case per mirror
+    # class (0.47 of the CPU time of 88 cases), and a coordinate-descent polish of the
+    # best when the GA crawls. 700 generations: about 0.7 s each on an idle 2-core
+    # machine plus up to a third more for the sweeps, some 11 minutes.
     "default": GASettings(
         pop_size=112,
         islands=4,
-        generations=1000,
+        generations=700,
         symmetry="odd",
         mirror_cases=True,
         local_every=5,
