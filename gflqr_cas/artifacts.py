@@ -1,7 +1,7 @@
 """Trained-controller files: JSON with a schema version, checked on load.
 
 A file holds the tree shape, the chromosome and the decoded parameters, the model
-it was trained for (URDF hash, torque limits, gravity) and the settings (SPEC values
+it was trained for (URDF hash, torque limits, gravity) and the settings (docs/conventions.md
 of the simulation and the LQR law), plus free-form training metadata. Loading
 checks all of it and says exactly what is wrong with a bad file.
 """

@@ -1,4 +1,4 @@
-"""Per-case optimal static LQR (SPEC §4): the reference GF-LQR is trained against.
+"""Per-case optimal static LQR (docs/conventions.md §4): the reference GF-LQR is trained against.
 
 For each case, the constant ``Q = diag(10^z)`` minimising that case's cost ``J`` over
 ``z ∈ [q_log10_min, q_log10_max]^4``. The search is a coarse grid over the box
@@ -186,8 +186,8 @@ class Baseline:
 # cached and shipped tables of an older algorithm are never mistaken for current ones.
 ALGORITHM_VERSION = 3
 
-# The table for the paper's arm and SPEC defaults, shipped so that a fresh install need
-# not spend minutes recomputing it; used only when its key is the one asked for.
+# The table for the paper's arm at default settings (docs/conventions.md), shipped so an
+# install need not spend minutes recomputing it; used only when its key is the one asked for.
 SHIPPED = "data/baseline_planar2dof.json"
 
 
@@ -418,7 +418,7 @@ def optimise(
 
 
 def shipped_baseline() -> Baseline | None:
-    """The baseline table shipped with the package (paper's arm, SPEC defaults), if any."""
+    """The baseline table shipped with the package (paper's arm, default settings), if any."""
     from importlib import resources
 
     ref = resources.files("gflqr_cas").joinpath(SHIPPED)
@@ -439,7 +439,7 @@ def compute_baseline(
     """Optimal static LQR for every case.
 
     From the on-disk cache when it is there, else from the table shipped with the
-    package when its key matches (the paper's arm with SPEC defaults), else computed
+    package when its key matches (the paper's arm at the default settings), else computed
     and cached. ``cache=False`` always recomputes.
     """
     cases = cases if cases is not None else training_cases(system.cfg.cases)

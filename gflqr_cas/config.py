@@ -1,6 +1,6 @@
-"""Settings of the toolkit as frozen dataclasses (SPEC defaults), TOML in, overrides on top.
+"""Settings as frozen dataclasses (defaults: docs/conventions.md), TOML in, overrides on top.
 
-Every number of SPEC.md that is a default lives here, never buried in code. A TOML
+Every number of docs/conventions.md that is a default lives here, never buried in code. A TOML
 file has one table per dataclass (``[plant]``, ``[sim]``, ``[lqr]``, ``[cases]``, ...),
 and :func:`load_config` refuses unknown keys and wrong types with a message naming
 them.
@@ -24,7 +24,7 @@ from .errors import ConfigError
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """The arm (SPEC §1).
+    """The arm (docs/conventions.md §1).
 
     ``urdf`` is a path, ``erd:<name>`` or ``None`` for ``models/planar2dof.urdf``.
     ``gravity`` is the base-frame gravity vector (zeros in space); ``tau_max``
@@ -76,7 +76,7 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class LqrConfig:
-    """LQR law (SPEC §4): ``R = r I``, linearisation point, Q search range (log10)."""
+    """LQR law (docs/conventions.md §4): ``R = r I``, linearisation point, Q range (log10)."""
 
     r: float = 1e-4
     linearize: str = "target"  # or "state" (state-dependent Riccati)
@@ -90,7 +90,7 @@ class LqrConfig:
 
 @dataclass(frozen=True)
 class CasesConfig:
-    """The training cases (SPEC §3), angles in degrees.
+    """The training cases (docs/conventions.md §3), angles in degrees.
 
     Targets are the grid ``theta1_targets x theta2_targets`` minus any target equal
     to the start; angles are not wrapped.

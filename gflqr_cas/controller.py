@@ -52,7 +52,7 @@ class StepFunctions:
 
 
 def saturate(tau: ca.SX, tau_max: np.ndarray | ca.SX, enabled: bool = True) -> ca.SX:
-    """Clip each torque to ``±τmax`` (actuator saturation, SPEC §1); the limits may be symbols."""
+    """Clip each torque to ``±τmax`` (saturation, docs/conventions.md §1); limits may be symbols."""
     if not enabled:
         return tau
     lim = tau_max if isinstance(tau_max, ca.SX) else ca.DM(tau_max)

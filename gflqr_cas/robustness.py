@@ -1,4 +1,4 @@
-"""Monte Carlo robustness study (SPEC §7) on the compiled engine.
+"""Monte Carlo robustness study (docs/conventions.md §7) on the compiled engine.
 
 Each case is run again on plants whose link masses and lengths are drawn
 independently and uniformly within ``±spread`` of nominal (``r_i``, ``I_i`` follow),

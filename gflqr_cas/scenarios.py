@@ -1,4 +1,4 @@
-"""The training cases (SPEC §3) and plant-parameter draws for robustness (SPEC §7)."""
+"""Training cases and plant-parameter draws for robustness (docs/conventions.md §3, §7)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The genetic algorithm of SPEC §6: islands of integer chromosomes that tune the tree.
+"""The genetic algorithm (docs/conventions.md §6): islands of integer chromosomes tuning the tree.
 
 The user sets population size (per island), number of islands and generations;
 everything else adapts itself while the run goes:
@@ -23,7 +23,7 @@ Selection and variation operators are DEAP's (``tools.selTournament``,
 ``cxUniform``, ``cxTwoPoint``, ``mutUniformInt``). DEAP draws from Python's
 ``random``; each generation seeds a private state of it from the run's numpy
 ``Generator``, so a run is reproducible and resumes bit-identically from its
-checkpoint. Fitness (the SPEC §2 score, lower is better) is evaluated for all
+checkpoint. Fitness (the docs/conventions.md §2 score, lower is better) is evaluated for all
 islands' children in one batch of the compiled engine, through an injectable ``map``
 (a Dask client's with ``--dask``).
 """
@@ -43,7 +43,7 @@ from .baseline import Baseline
 from .dynamics import System
 from .engine import Engine
 from .fuzzy import TreeShape
-from .genome import Genome, check_symmetry, decode, gene_cardinality
+from .genome import Genome, check_symmetry, decode
 from .loop import BatchResult, ClosedLoop
 
 # The run-directory files (checkpoint, history) live in runfiles; the names stay
@@ -60,6 +60,9 @@ from .runfiles import (
 )
 from .runfiles import dump_json as dump_json
 from .scenarios import Case, case_arrays
+from .search import coordinate_sweep, local_search, mirror_classes, representatives
+
+__all__ = ["Evaluator", "GASettings", "GAState", "GeneticAlgorithm", "local_search"]
 
 if not hasattr(creator, "GflqrFitness"):
     creator.create("GflqrFitness", base.Fitness, weights=(-1.0,))
@@ -72,7 +75,7 @@ OPERATORS = ("none", "uniform", "two_point", "block")
 
 @dataclass(frozen=True)
 class GASettings:
-    """What the user sets (SPEC §6): sizes, generations, seed."""
+    """What the user sets (docs/conventions.md §6): sizes, generations, seed."""
 
     pop_size: int = 24
     islands: int = 4
@@ -81,6 +84,17 @@ class GASettings:
     # The search space: the full chromosome, or a mirror-symmetric tree
     # (:mod:`gflqr_cas.genome`).
     symmetry: str = "none"
+    # With a symmetric genome, run one case of each mirror pair (the other's cost is
+    # the same): half the closed-loop runs per evaluation. Off for the paper's GA;
+    # ignored with symmetry "none" (a full tree treats mirror cases differently).
+    mirror_cases: bool = False
+    # Memetic step: once the run's best has improved by less than ``local_stall``
+    # (relative) over the last ``local_every`` generations, one coordinate-descent sweep
+    # (:func:`gflqr_cas.search.coordinate_sweep`) on the best island best not yet known
+    # to be a local optimum, at most one every ``local_every`` generations; 0 = never.
+    # ``local_stall = inf`` sweeps every ``local_every`` generations.
+    local_every: int = 0
+    local_stall: float = 1e-3
 
     def __post_init__(self) -> None:
         check_symmetry(self.symmetry)
@@ -88,6 +102,14 @@ class GASettings:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.local_every, int) or self.local_every < 0:
+            raise ValueError(
+                f"local_every must be a non-negative integer, got {self.local_every!r}"
+            )
+        if not self.local_stall >= 0:
+            raise ValueError(f"local_stall must be >= 0, got {self.local_stall!r}")
+        if not isinstance(self.mirror_cases, bool):
+            raise ValueError(f"mirror_cases must be true or false, got {self.mirror_cases!r}")
         if self.pop_size < 4:
             raise ValueError(f"pop_size must be at least 4, got {self.pop_size}")
 
@@ -108,6 +130,9 @@ class IslandState:
     best_history: list[float] = field(default_factory=list)
     stagnant: int = 0  # generations since the island's best last improved by > 1e-5
     stagnant_ref: float = float("inf")  # the best score at that improvement
+    # Score of the island's best when a sweep last started from it (sweeping it again
+    # would repeat that sweep's work).
+    polished: float = float("inf")
 
 
 @dataclass
@@ -126,6 +151,10 @@ class GAState:
     # Wall time spent in generations, over every session of the run (checkpoints from
     # before this field read the class default).
     seconds: float = 0.0
+    # Generations since the last memetic sweep (or the start).
+    since_local: int = 0
+    # Whether ``best_genes`` came out of a sweep that found no further improvement.
+    best_polished: bool = False
 
 
 class Evaluator:
@@ -141,6 +170,7 @@ class Evaluator:
         engine: Engine | None = None,
         map: Map | None = None,
         chunk: int = 1024,
+        mirror: bool = False,
     ) -> None:
         self.shape = shape
         self.engine = engine or ClosedLoop.gflqr(system, shape).engine()
@@ -150,21 +180,31 @@ class Evaluator:
             raise ValueError("the baseline does not match the cases")
         self.map = map
         self.chunk = chunk
+        # ``mirror``: only for mirror-symmetric trees, and only where the mirror map is
+        # a symmetry of the plant (no gravity).
+        if mirror and not any(g != 0.0 for g in system.cfg.plant.gravity):
+            self.rep, self.column = representatives(mirror_classes(cases, self.ref))
+        else:
+            self.rep, self.column = np.arange(len(cases)), np.arange(len(cases))
 
     def ratios(self, genes: np.ndarray) -> np.ndarray:
         """``J / J_LQR*`` per (chromosome, case)."""
         g = np.atleast_2d(genes)
         vecs = np.array([decode(self.shape, row).to_vector() for row in g])
-        n_ind, n_cases = len(g), len(self.x0)
+        n_ind, n_cases = len(g), len(self.rep)
+        n_runs = n_ind * n_cases
+        # Small batches (a local-search step) still use every thread; results do not
+        # depend on the chunking.
+        chunk = max(1, min(self.chunk, -(-n_runs // max(1, self.engine.threads))))
         res = self.engine.run(
-            np.tile(self.x0, (n_ind, 1)),
-            np.tile(self.xs, (n_ind, 1)),
+            np.tile(self.x0[self.rep], (n_ind, 1)),
+            np.tile(self.xs[self.rep], (n_ind, 1)),
             np.repeat(vecs, n_cases, axis=0),
             np.ones(self.engine.nplant),
-            chunk=self.chunk,
+            chunk=chunk,
             map=self.map,
         )
-        return res.cost.reshape(n_ind, n_cases) / self.ref
+        return res.cost.reshape(n_ind, n_cases)[:, self.column] / self.ref
 
     def __call__(self, genes: np.ndarray) -> np.ndarray:
         """Scores (lower is better) of a batch of chromosomes."""
@@ -213,6 +253,10 @@ class GeneticAlgorithm:
         # Floor of the per-gene mutation rate: about one gene per child.
         self.rate_min = 1.0 / self.n_genes
         self.patience = 25
+        # Bound genes come last in every genome (see Genome): they step on a fine grid.
+        bounds = shape.param_slices["bounds"]
+        self.is_bound = np.zeros(self.n_genes, dtype=bool)
+        self.is_bound[self.genome.source[bounds]] = True
 
     def evaluate(self, genes: np.ndarray) -> np.ndarray:
         """Scores of searched chromosomes (rows)."""
@@ -354,15 +398,66 @@ class GeneticAlgorithm:
         if len(state.islands) > 1 and state.since_migration >= state.migration_interval:
             self._migrate(state)
         self._adapt_migration(state)
+        self._update_best(state)
+        state.since_local += 1
+        every = self.settings.local_every
+        if every and state.since_local >= every and len(state.history) >= every:
+            # Only once the GA crawls: sweeping while it still moves fast makes one
+            # chromosome far better than the rest, migration spreads it and the islands
+            # collapse onto it (docs/design.md, "Training search").
+            before = state.history[-every]["best"]  # ``every`` generations ago
+            if before - state.best_score < self.settings.local_stall * state.best_score:
+                self._local_step(state)
+                state.since_local = 0
         state.rng_state = rng.bit_generator.state
-        best_isl = min(range(len(state.islands)), key=lambda i: state.islands[i].scores.min())
-        isl = state.islands[best_isl]
+        self._record(state)
+        return state
+
+    @staticmethod
+    def _update_best(state: GAState) -> None:
+        """Take the islands' best into the run's best if it is better."""
+        isl = min(state.islands, key=lambda i: float(i.scores.min()))
         j = int(np.argmin(isl.scores))
         if isl.scores[j] < state.best_score:
             state.best_score = float(isl.scores[j])
             state.best_genes = isl.genes[j].copy()
-        self._record(state)
-        return state
+            state.best_polished = False
+
+    def _local_step(self, state: GAState) -> None:
+        """Polish step: one coordinate-descent sweep on the best unpolished island best.
+
+        The swept chromosome becomes the run's best if it beats it, but does not go
+        back into the island: fed back, it is far better than its island-mates,
+        migration carries it everywhere and all islands collapse onto that one local
+        optimum (docs/design.md, "Training search"). The island's best is marked as
+        swept, so the next sweep waits for the GA to find a new one.
+        """
+        ga_best = min(float(isl.scores.min()) for isl in state.islands)
+        if state.best_score < ga_best and not state.best_polished:
+            # The run's best is a swept chromosome that may still improve: go on.
+            start, start_score = state.best_genes, state.best_score
+        else:
+            open_ = [isl for isl in state.islands if isl.scores.min() != isl.polished]
+            if not open_:
+                return
+            isl = min(open_, key=lambda i: float(i.scores.min()))
+            j = int(np.argmin(isl.scores))
+            start, start_score = isl.genes[j], float(isl.scores[j])
+            isl.polished = start_score
+        genes, score, n_eval = coordinate_sweep(
+            self.evaluate,
+            start,
+            start_score,
+            self.card,
+            self.is_bound,
+            # Its own stream, so the islands evolve exactly as without sweeps.
+            np.random.default_rng([self.settings.seed, state.generation]).permutation(self.n_genes),
+        )
+        state.evaluations += n_eval
+        if score < state.best_score:
+            state.best_score, state.best_genes, state.best_polished = score, genes, False
+        elif start_score == state.best_score:
+            state.best_polished = True
 
     def _restart_genes(self, isl: IslandState, rng: np.random.Generator) -> np.ndarray:
         """Refill for a stagnant island: mutated copies of its best, a quarter random."""
@@ -521,7 +616,14 @@ def run_training(
     import time
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    evaluator = Evaluator(system, shape, cases, baseline, map=map)
+    evaluator = Evaluator(
+        system,
+        shape,
+        cases,
+        baseline,
+        map=map,
+        mirror=settings.mirror_cases and settings.symmetry != "none",
+    )
     seeds = seed_chromosomes(shape, baseline, count=min(settings.islands, 4))
     ga = GeneticAlgorithm(shape, settings, evaluator, seeds=seeds)
     t0 = time.monotonic()
@@ -573,54 +675,3 @@ def run_training(
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return TrainOutcome(run_dir, state, interrupted, time.monotonic() - t0)
-
-
-def _alternatives(value: int, card: int, is_bound: bool) -> list[int]:
-    """Values a local search tries for one gene: every level, or nearby grid points."""
-    if not is_bound:
-        return [v for v in range(card) if v != value]
-    steps = (-10, -5, -2, -1, 1, 2, 5, 10)
-    return sorted({min(max(value + s, 0), card - 1) for s in steps} - {value})
-
-
-def local_search(
-    shape: TreeShape,
-    evaluate: Callable[[np.ndarray], np.ndarray],
-    genes: np.ndarray,
-    *,
-    sweeps: int = 3,
-    seed: int = 0,
-    progress: Callable[[int, int, float], None] | None = None,
-) -> tuple[np.ndarray, float, list[float]]:
-    """Greedy coordinate descent on a chromosome (a memetic polish of the GA's best).
-
-    Each sweep visits every gene in a seeded random order, evaluates all of its
-    alternative values in one batch (every level of a consequent gene, nearby grid
-    points of a bound gene) and keeps the best if it lowers the score. Stops early
-    when a sweep improves nothing. Returns the chromosome, its score and the score
-    after each sweep.
-    """
-    rng = np.random.default_rng(seed)
-    card = gene_cardinality(shape)
-    bound_start = shape.param_slices["bounds"].start
-    best = np.array(genes, dtype=np.int64).copy()
-    best_score = float(evaluate(best[None, :])[0])
-    history = [best_score]
-    for sweep in range(sweeps):
-        improved = False
-        for pos, k in enumerate(rng.permutation(len(best))):
-            alts = _alternatives(int(best[k]), int(card[k]), k >= bound_start)
-            if not alts:
-                continue
-            cands = np.repeat(best[None, :], len(alts), axis=0)
-            cands[:, k] = alts
-            scores = evaluate(cands)
-            j = int(np.argmin(scores))
-            if scores[j] < best_score - 1e-12:
-                best, best_score, improved = cands[j].copy(), float(scores[j]), True
-            if progress:
-                progress(sweep * len(best) + pos + 1, sweeps * len(best), best_score)
-        history.append(best_score)
-        if not improved:
-            break
-    return best, best_score, history

@@ -11,7 +11,7 @@ from gflqr_cas.dynamics import System, build_system
 
 @pytest.fixture(scope="session")
 def system() -> System:
-    """The paper's arm in space (no gravity), SPEC defaults."""
+    """The paper's arm in space (no gravity), the defaults of docs/conventions.md."""
     return build_system(Config())
 
 

@@ -14,7 +14,7 @@ Q = np.array([100.0, 100.0, 1.0, 1.0])
 
 
 def numpy_closed_loop(system, x0, xstar, q):
-    """The SPEC §2 run written independently: Pinocchio aba, scipy CARE, numpy RK4."""
+    """The run of docs/conventions.md §2 written anew: Pinocchio aba, scipy CARE, numpy RK4."""
     model = system.arm.model
     data = model.createData()
     sim = system.cfg.sim

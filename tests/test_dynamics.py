@@ -1,4 +1,4 @@
-"""The CasADi dynamics against Pinocchio's numeric algorithms and SPEC §1's closed form."""
+"""The CasADi dynamics against Pinocchio's algorithms and the closed form (conventions §1)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ N_STATES = 1000
 
 
 def closed_form(q: np.ndarray, v: np.ndarray, m1=20.0, m2=10.0, l1=1.0, l2=1.0):
-    """SPEC §1's textbook M and C (r_i = l_i / 2, I_i = m_i l_i² / 3)."""
+    """docs/conventions.md §1's textbook M and C (r_i = l_i / 2, I_i = m_i l_i² / 3)."""
     r1, r2 = l1 / 2, l2 / 2
     I1, I2 = m1 * l1**2 / 3, m2 * l2**2 / 3
     c2, s2 = np.cos(q[1]), np.sin(q[1])

@@ -164,11 +164,16 @@ def test_bad_train_arguments_give_one_line_errors(tmp_path, capsys) -> None:
     assert "not a training run directory" in capsys.readouterr().err
 
 
-def test_quick_preset_is_the_default() -> None:
-    from gflqr_cas.jobs.train import PRESETS, resolve_settings
+def test_default_preset_is_the_default() -> None:
+    from gflqr_cas.jobs.presets import DEFAULT_PRESET, PRESETS
+    from gflqr_cas.jobs.train import resolve_settings
     from gflqr_cas.training import GASettings
 
-    assert resolve_settings(None, {}, None) == GASettings(**PRESETS["quick"])
+    assert DEFAULT_PRESET == "default"
+    assert resolve_settings(None, {}, None) == GASettings(**PRESETS["default"])
+    assert resolve_settings("quick", {}, None) == GASettings(**PRESETS["quick"])
+    paper = GASettings(**PRESETS["paper"])
+    assert paper.local_every == 0 and not paper.mirror_cases
     paper = resolve_settings("paper", {}, None)
     assert (paper.pop_size, paper.islands, paper.generations) == (112, 4, 1500)
     assert resolve_settings("paper", {"generations": 10}, None).generations == 10
@@ -492,3 +497,140 @@ def test_run_directory_refuses_planted_links(tmp_path) -> None:
     with pytest.raises(ArtifactError, match="symbolic link"):
         create_run(run, settings=GASettings(), config=Config())
     assert victim.read_text() == "keep"
+
+
+def test_mirror_classes_of_the_training_cases() -> None:
+    """(0,0)->(a,b) is (180,0)->(180-a,-b) mirrored; with a = 0 also (0,0)->(0,-b)."""
+    from gflqr_cas.baseline import Baseline
+    from gflqr_cas.scenarios import training_cases
+    from gflqr_cas.search import mirror_classes, representatives
+
+    cases = training_cases()
+    lead = mirror_classes(cases)
+    label = {c.label: c.index for c in cases}
+    for c in cases[:44]:
+        s, t = np.degrees(c.start), np.degrees(c.target)
+        assert (s == 0).all()
+        twin = label[f"(180,0)->({180 - t[0]:g},{-t[1] + 0:g})"]
+        assert lead[twin] == lead[c.index] == min(lead[twin], c.index)
+        if t[0] == 0:
+            assert lead[label[f"(0,0)->(0,{-t[1] + 0:g})"]] == lead[c.index]
+    rep, column = representatives(lead)
+    assert len(rep) == 36 + 4
+    assert np.array_equal(rep[column], lead)
+    # The shipped baseline (found without any symmetry assumed) agrees within classes.
+    import json
+    from importlib import resources
+
+    table = json.loads(
+        (resources.files("gflqr_cas") / "data" / "baseline_planar2dof.json").read_text()
+    )
+    cost = np.asarray(Baseline.from_json(table).cost)
+    np.testing.assert_allclose(cost, cost[lead], rtol=1e-9)
+    assert np.array_equal(mirror_classes(cases, cost), lead)
+    broken = cost.copy()
+    broken[0] *= 1.1
+    alone = mirror_classes(cases, broken)
+    assert alone[0] == 0 and (alone == 0).sum() == 1
+    assert np.array_equal(alone[lead != 0], lead[lead != 0])
+
+
+def test_mirror_cases_score_a_symmetric_tree_as_all_cases_do() -> None:
+    """Half the runs, the same ratios: a mirror-symmetric tree on one case per pair."""
+    from gflqr_cas.baseline import compute_baseline
+    from gflqr_cas.dynamics import build_system
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import Genome
+    from gflqr_cas.scenarios import training_cases
+    from gflqr_cas.training import Evaluator, seed_chromosomes
+
+    system = build_system()
+    cases = training_cases()
+    base = compute_baseline(system, cases)
+    shape = TreeShape()
+    genome = Genome(shape, "odd")
+    genes = genome.expand(genome.reduce(seed_chromosomes(shape, base, 2)))
+    full = Evaluator(system, shape, cases, base)
+    half = Evaluator(system, shape, cases, base, engine=full.engine, mirror=True)
+    assert len(half.rep) == 40
+    got, want = half.ratios(genes), full.ratios(genes)
+    # Runs that settle agree to rounding; runs that never settle (ratio > 3 here) run
+    # all 599 steps and amplify the rounding of the mirrored start to ~1e-8.
+    settled = want < 3.0
+    np.testing.assert_allclose(got[settled], want[settled], rtol=1e-12)
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+
+
+def test_memetic_run_resumes_bit_identically(tmp_path) -> None:
+    """The local-search step (its trigger and 'polished' marks) survives a checkpoint."""
+    toml = tmp_path / "meme.toml"
+    toml.write_text("[train]\nlocal_every = 1\nsymmetry = 'odd'\n")
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    assert _train(whole, 8, "--config", str(toml)) == 0
+    assert _train(split, 4, "--config", str(toml)) == 0
+    assert main(["train", "--resume", str(split), "--generations", "8"]) == 0
+    rows = _history(whole)
+    assert rows == _history(split)
+    best = [float(r["best"]) for r in rows]
+    assert all(b2 <= b1 for b1, b2 in itertools.pairwise(best))
+    # Children alone are 2 islands x 3 per generation; the sweeps add to that.
+    steps = np.diff([int(r["evaluations"]) for r in rows])
+    assert steps.min() >= 6 and steps.max() > 6
+
+
+def test_coordinate_sweep_takes_first_improvements_in_order() -> None:
+    """On a separable score one sweep reaches every gene's optimum; it never worsens."""
+    from gflqr_cas.search import coordinate_sweep
+
+    rng = np.random.default_rng(3)
+    card = np.array([3, 7, 7, 81, 81])
+    is_bound = np.array([False, False, False, True, True])
+    target = np.array([2, 0, 6, 40, 12])
+    start = np.array([0, 3, 3, 45, 14])
+
+    def score(g: np.ndarray) -> np.ndarray:
+        return np.abs(np.atleast_2d(g) - target).sum(axis=1).astype(float)
+
+    genes, s, n_eval = coordinate_sweep(
+        score, start, float(score(start)[0]), card, is_bound, rng.permutation(5)
+    )
+    assert np.array_equal(genes, target) and s == 0.0
+    # Consequent genes try every other level, a bound gene its 8 grid steps.
+    assert n_eval == 2 + 6 + 6 + 8 + 8
+
+
+def test_sweeps_polish_the_best_without_changing_the_islands() -> None:
+    """With sweeps the islands evolve exactly as without; the run's best is never worse."""
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import Genome
+    from gflqr_cas.training import GASettings, GeneticAlgorithm
+
+    shape = TreeShape()
+    genome = Genome(shape, "odd")
+    target = genome.expand(genome.random(np.random.default_rng(7)))[0]
+
+    def score(full: np.ndarray) -> np.ndarray:
+        return np.abs(np.atleast_2d(full) - target).sum(axis=1).astype(float)
+
+    def run(local_every: int) -> object:
+        s = GASettings(
+            pop_size=6,
+            islands=2,
+            generations=8,
+            symmetry="odd",
+            local_every=local_every,
+            local_stall=float("inf"),
+        )
+        ga = GeneticAlgorithm(shape, s, score)
+        state = ga.initial_state()
+        while state.generation < s.generations:
+            state = ga.step(state)
+        return state
+
+    plain, swept = run(0), run(2)
+    for a, b in zip(plain.islands, swept.islands, strict=True):
+        assert np.array_equal(a.genes, b.genes) and np.array_equal(a.scores, b.scores)
+    assert swept.evaluations > plain.evaluations
+    # Four sweeps of first improvements on a separable score: far below the GA alone.
+    assert swept.best_score < plain.best_score
+    assert swept.best_score == score(genome.expand(swept.best_genes))[0]

@@ -119,8 +119,8 @@ def figures(
     from .. import plots
     from ..baseline import compute_baseline
     from ..files import check_output_path
-    from ..study_files import read_study
     from ..scenarios import training_cases
+    from ..study_files import read_study
 
     run = input_dir(run_dir, "--run") if run_dir is not None else None
     study = check_study_dir(robustness_dir) if robustness_dir is not None else None

@@ -8,7 +8,19 @@ turns an entry into :class:`~gflqr_cas.training.GASettings`.
 from __future__ import annotations
 
 #: Preset name to the GASettings fields it sets (the others keep their defaults).
-PRESETS: dict[str, dict[str, int | str]] = {
+PRESETS: dict[str, dict[str, int | str | bool]] = {
+    # The default run (docs/design.md, "Training search: what bought what"): the
+    # paper's island size on the odd-symmetric genome, scored on one case per mirror
+    # class (0.47 of the CPU time of 88 cases), and a coordinate-descent polish of the
+    # run's best when the GA crawls (not fed back into the islands).
+    "default": {
+        "pop_size": 112,
+        "islands": 4,
+        "generations": 700,
+        "symmetry": "odd",
+        "mirror_cases": True,
+        "local_every": 5,
+    },
     # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
     # baseline for the paper's arm ships with the package), and below 1 (better than
     # per-case optimal static LQR on average). It searches mirror-symmetric trees:
@@ -21,9 +33,9 @@ PRESETS: dict[str, dict[str, int | str]] = {
 }
 
 #: The preset used when neither ``--preset`` nor a ``[train]`` table names one.
-DEFAULT_PRESET = "quick"
+DEFAULT_PRESET = "default"
 
 
 def describe(key: str) -> str:
-    """``"quick: odd, paper: none"``: a setting's value in each preset (for --help)."""
-    return ", ".join(f"{name}: {values[key]}" for name, values in PRESETS.items())
+    """``"default: odd, quick: odd, paper: none"``: a setting's value in each preset."""
+    return ", ".join(f"{name}: {values.get(key, '-')}" for name, values in PRESETS.items())

@@ -27,7 +27,7 @@ from ..files import atomic_write_json
 from ..paper import PAPER_CASES_BELOW_ONE, PAPER_N_CASES, PAPER_SCORE
 from ..tables import Column, write_table
 from .baseline import computed_baseline, write_baseline_csv
-from .common import FloatSeq, build, check_dask_address, dask_pool, model_config
+from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
 from .presets import DEFAULT_PRESET, PRESETS
 from .progress import BarFactory, no_bars
 
@@ -35,7 +35,16 @@ __all__ = ["PRESETS", "TrainRequest", "TrainResult", "resolve_settings", "train"
 
 Echo = Callable[[str], None]
 
+#: The GA settings a command line can set (the [train] table may set every field).
 _TRAIN_KEYS = ("preset", "pop_size", "islands", "generations", "seed", "symmetry")
+
+
+def _table_keys() -> set[str]:
+    from dataclasses import fields
+
+    from ..training import GASettings
+
+    return {"preset", *(f.name for f in fields(GASettings))}
 
 
 @dataclass(frozen=True)
@@ -103,10 +112,11 @@ def _train_table(config_path: str | None) -> dict[str, Any]:
     table = data.get("train", {})
     if not isinstance(table, dict):
         raise ConfigError("[train] must be a table")
+    known = _table_keys()
     for key in table:
-        if key not in _TRAIN_KEYS:
+        if key not in known:
             raise ConfigError(
-                f"unknown setting '{key}' in [train]; known: {', '.join(sorted(_TRAIN_KEYS))}"
+                f"unknown setting '{key}' in [train]; known: {', '.join(sorted(known))}"
             )
     return table
 
@@ -177,7 +187,7 @@ def _open_new_run(request: TrainRequest) -> Any:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     path = Path(request.out_dir) if request.out_dir else Path("runs") / f"train-{stamp}"
     return create_run(
-        path,
+        output_dir(path, "--out"),
         settings=settings,
         config=cfg,
         n_cases=request.n_cases,

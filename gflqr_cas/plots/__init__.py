@@ -1,4 +1,4 @@
-"""Figures (SPEC §8). Matplotlib with the non-interactive Agg backend: files, not windows.
+"""Figures (docs/conventions.md §8). Matplotlib with the Agg backend: files, not windows.
 
 * :func:`plot_trajectories` — states and torques of runs of one case;
 * :func:`plot_comparison` — the paper's case, GF-LQR against optimal static LQR;

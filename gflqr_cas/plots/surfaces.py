@@ -1,4 +1,4 @@
-"""The fuzzy tree's control surfaces (SPEC §8)."""
+"""The fuzzy tree's control surfaces (docs/conventions.md §8)."""
 
 from __future__ import annotations
 
@@ -83,7 +83,7 @@ def _scale_text(value: float, unit: str) -> str:
 
 
 def plot_surfaces(shape: TreeShape, params: TreeParams, path: str | Path) -> Path:
-    """The six FIS control surfaces of SPEC §8 in one figure.
+    """The six FIS control surfaces of docs/conventions.md §8 in one figure.
 
     Parameters
     ----------

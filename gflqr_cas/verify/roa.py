@@ -6,7 +6,7 @@ becomes near the target). For a level ``c``, starts ``x* + δx`` are sampled on 
 ellipsoid ``V = c`` (fixed directions, the ± coordinate axes among them) and inside it
 (the same directions at fractions of the radius), and each is run with the compiled
 GF-LQR loop (RK4, saturation, the tree, the Riccati solve every step). The level is
-*verified* when every sample settles (SPEC §2 stop rule) within the horizon. A
+*verified* when every sample settles (docs/conventions.md §2 stop rule) within the horizon. A
 bisection on ``log c`` finds the largest verified level. This is evidence by sampling,
 not a proof: it assumes the verified set grows with ``c`` (bisection) and says nothing
 about unsampled starts.
