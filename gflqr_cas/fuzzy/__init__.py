@@ -8,12 +8,14 @@ systems with product AND and weighted-average output:
   ``ė_i / V`` (``e = x* − x`` is target minus measured angle, ``ė = −θ̇`` its time
   derivative for a target at rest); ``bid_mfs`` membership functions per input,
   ``bid_mfs²`` rules; output: the bid in ``[−1, 1]``.
-* **Layer 2** — one system per ``q_j`` (``j = 1 … 2·n_joints``). Inputs
-  ``(bid1, bid2)``, ``q_mfs`` functions each, ``q_mfs²`` rules; output
-  ``s_j ∈ [0, 1]``, mapped to ``q_j = 10^(lo_j + (hi_j − lo_j)·s_j)``. Because a
-  layer-2 system takes exactly two bids, a tree has two joints
-  (:class:`TreeShape` says so in one place); every count and name below is
-  derived from ``n_joints``.
+* **Layer 2** — one system per ``q_j`` (``j = 1 … 2·n_joints``; ``q_i`` weighs
+  joint ``i``'s angle, ``q_{n+i}`` its rate). Inputs: the bids of joint ``i`` and
+  of its partner (:meth:`TreeShape.partner`: the next joint outward, the last
+  joint's inner neighbour), lower-numbered joint first
+  (:meth:`TreeShape.q_inputs`); ``q_mfs`` functions each, ``q_mfs²`` rules;
+  output ``s_j ∈ [0, 1]``, mapped to ``q_j = 10^(lo_j + (hi_j − lo_j)·s_j)``.
+  Every count is linear in ``n_joints`` (``n·bid_mfs² + 2n·q_mfs²`` rules); for
+  two joints all four Q systems read ``(bid1, bid2)``: the paper's tree.
 
 Membership functions are fixed: ``n`` triangles evenly spaced on ``[−1, 1]``
 (centres ``c_k = −1 + 2k/(n−1)``), neighbours crossing at 0.5, the outer ones

@@ -203,15 +203,16 @@ def tree_outputs(shape: TreeShape, e: Any, edot: Any, pvec: Any) -> tuple[Any, A
             tsk2(e[i] * (1.0 / shape.error_scale), edot[i] * (1.0 / shape.rate_scale), nb, c)
         )
     nq, qr = shape.q_mfs, shape.q_rules
-    # All Q systems share their antecedents (bid1, bid2), so the memberships
-    # are built once; CasADi's SX graph would not merge the duplicates itself.
-    mu1 = membership(bids[0], nq)
-    mu2 = membership(bids[1], nq)
+    # Each bid feeds several Q systems (for two joints all four read (bid1, bid2)),
+    # so its memberships are built once, in joint order; CasADi's SX graph would
+    # not merge the duplicates itself.
+    mus = [membership(b, nq) for b in bids]
     s_list = []
     q_list = []
     for j in range(shape.n_q):
         c = p[sl["q"].start + j * qr : sl["q"].start + (j + 1) * qr]
-        s_j = _tsk_ca(mu1, mu2, nq, c)
+        a, b = shape.q_inputs(j)
+        s_j = _tsk_ca(mus[a], mus[b], nq, c)
         lo = p[sl["bounds"].start + 2 * j]
         hi = p[sl["bounds"].start + 2 * j + 1]
         s_list.append(s_j)
@@ -332,12 +333,12 @@ def _forward_numpy(
         w, out = _tsk_numpy(m1, m2, pb[..., i, :], shape.bid_mfs)
         weights[f"bid{i + 1}"] = w
         bids.append(out)
-    m1 = membership_numpy(bids[0], shape.q_mfs)
-    m2 = membership_numpy(bids[1], shape.q_mfs)
+    mus = [membership_numpy(b, shape.q_mfs) for b in bids]
     s_list = []
     q_list = []
     for j in range(shape.n_q):
-        w, s_j = _tsk_numpy(m1, m2, pq[..., j, :], shape.q_mfs)
+        a, b = shape.q_inputs(j)
+        w, s_j = _tsk_numpy(mus[a], mus[b], pq[..., j, :], shape.q_mfs)
         weights[f"q{j + 1}"] = w
         lo = pbounds[..., j, 0]
         hi = pbounds[..., j, 1]
@@ -396,8 +397,9 @@ def firing_strengths(
     -------
     dict of str to numpy.ndarray
         ``'bid1'`` … ``'bid{n}'``: shape ``(..., bid_mfs²)``; ``'q1'`` … ``'q{2n}'``:
-        shape ``(..., q_mfs²)`` (the Q systems share inputs, so their weights
-        are equal). Each system's weights sum to 1 (to rounding).
+        shape ``(..., q_mfs²)`` (Q systems that read the same pair of bids, e.g.
+        all four of a two-joint tree, have equal weights). Each system's weights
+        sum to 1 (to rounding).
     """
     weights, _, _, _ = _forward_numpy(shape, params, e, edot)
     return weights

@@ -53,8 +53,9 @@ class TreeShape:
     Parameters
     ----------
     n_joints : int
-        Number of joints. Layer 2 systems take exactly two bids, so only 2 is
-        supported; all counts are nevertheless derived from it.
+        Number of joints (>= 2). Each Q system takes two bids: those of its own
+        joint and of that joint's partner (:meth:`partner`), so every count
+        grows linearly with ``n_joints``; for 2 joints this is the paper's tree.
     bid_mfs : int
         Triangles per input of the layer-1 (bid) systems (>= 2).
     q_mfs : int
@@ -93,10 +94,10 @@ class TreeShape:
 
     def __post_init__(self) -> None:
         _check_count("n_joints", self.n_joints, 1)
-        if self.n_joints != 2:
+        if self.n_joints < 2:
             raise ValueError(
-                f"n_joints must be 2 (layer 2 systems have exactly two inputs, bid1 and "
-                f"bid2), got {self.n_joints}"
+                f"n_joints must be >= 2 (a Q system's two inputs are the bids of two "
+                f"different joints), got {self.n_joints}"
             )
         _check_count("bid_mfs", self.bid_mfs, 2)
         _check_count("q_mfs", self.q_mfs, 2)
@@ -125,6 +126,49 @@ class TreeShape:
     def n_q(self) -> int:
         """Number of scheduled Q entries (angle and rate per joint)."""
         return 2 * self.n_joints
+
+    def q_joint(self, j: int) -> int:
+        """Joint (0-based) whose weight ``q_{j+1}`` is: ``j mod n_joints``.
+
+        The state is ``[θ_1..θ_n, θ̇_1..θ̇_n]``, so ``q_1..q_n`` weigh the angles and
+        ``q_{n+1}..q_{2n}`` the rates of joints ``1..n``.
+        """
+        self._check_q_index(j)
+        return j % self.n_joints
+
+    def partner(self, i: int) -> int:
+        """The joint (0-based) whose bid joins joint ``i``'s in its Q systems.
+
+        The next joint outward, ``i + 1``; the last joint's is its inner
+        neighbour, ``n − 2``. Joint ``i``'s inertia ``M_ii`` depends on the angles
+        of the joints outward of it, and the last joint's strongest coupling is
+        ``M_{n−1,n}`` with its neighbour (docs/design.md, "A tree for n joints").
+        For two joints each is the other's partner.
+        """
+        if not _is_int(i) or not 0 <= int(i) < self.n_joints:
+            raise ValueError(f"joint index must be in 0..{self.n_joints - 1}, got {i!r}")
+        i = int(i)
+        return i + 1 if i + 1 < self.n_joints else i - 1
+
+    def q_inputs(self, j: int) -> tuple[int, int]:
+        """Joints (0-based) of the two bids feeding ``q_{j+1}``'s system, lower one first.
+
+        Input 1 is the lower-numbered joint of the pair ``{q_joint(j),
+        partner(q_joint(j))}``, input 2 the higher, so for two joints every Q
+        system reads ``(bid1, bid2)`` as in the paper.
+        """
+        i = self.q_joint(j)
+        p = self.partner(i)
+        return (min(i, p), max(i, p))
+
+    def _check_q_index(self, j: int) -> None:
+        if not _is_int(j) or not 0 <= int(j) < self.n_q:
+            raise ValueError(f"Q index must be in 0..{self.n_q - 1}, got {j!r}")
+
+    @property
+    def n_rules(self) -> int:
+        """Rules of the whole tree: ``n·bid_mfs² + 2n·q_mfs²`` (linear in ``n_joints``)."""
+        return self.n_joints * self.bid_rules + self.n_q * self.q_rules
 
     @property
     def bid_rules(self) -> int:

@@ -72,7 +72,8 @@ def _system_inputs(shape: TreeShape, name: str) -> tuple[str, str, str, int]:
     if name.startswith("bid"):
         i = name[3:]
         return f"e{i}", f"ė{i}", name, shape.bid_mfs
-    return "bid1", "bid2", f"s{name[1:]}", shape.q_mfs
+    a, b = shape.q_inputs(int(name[1:]) - 1)
+    return f"bid{a + 1}", f"bid{b + 1}", f"s{name[1:]}", shape.q_mfs
 
 
 def _consequents(shape: TreeShape, params: TreeParams, name: str) -> FloatArray:
