@@ -268,7 +268,9 @@ class System:
 def build_system(cfg: Config | None = None) -> System:
     """Load the configured arm and build its dynamics, linearisation and RK4 step."""
     cfg = cfg or Config()
-    arm = load_arm(cfg.plant.urdf, gravity=cfg.plant.gravity, tau_max=cfg.plant.tau_max)
+    arm = load_arm(
+        cfg.plant.urdf, gravity=cfg.plant.gravity, tau_max=cfg.plant.tau_max, n_joints=None
+    )
     dyn = build_dynamics(arm)
     return System(
         cfg=cfg, arm=arm, dyn=dyn, lin=linearization(dyn), rk4=rk4_function(dyn, cfg.sim.dt)

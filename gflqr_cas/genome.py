@@ -18,24 +18,36 @@ file records them with the rest of the shape; everything computed from them is h
 
 Symmetric search spaces
 -----------------------
-The arm's dynamics and a diagonal LQR law are unchanged by the mirror map
-``x → −x`` (every angle and rate negated): ``M(θ2)`` is even, the Coriolis terms are
-odd, and ``Q = diag(q)`` is the same on both sides. So the training cases come in
-mirror-image pairs (``(0,0)→(a,b)`` is the mirror of ``(180,0)→(180−a,−b)`` after a
-shift of joint 1, which the dynamics ignore), and a tree whose ``Q(x)`` equals
-``Q(−x)`` treats both cases of a pair alike. Two families of trees have that
-property, and each cuts the search space:
+A planar arm's dynamics and a diagonal LQR law are unchanged by the mirror map
+``x → −x`` (every angle and rate negated): ``M(θ)`` is even (it depends on the
+``cos`` of relative angles), the Coriolis terms are odd, and ``Q = diag(q)`` is the
+same on both sides. So the training cases come in mirror-image pairs
+(``(0,…,0)→(a,b,…)`` is the mirror of ``(180,0,…)→(180−a,−b,…)`` after a shift of
+joint 1, which the dynamics ignore), and a tree whose ``Q(x)`` equals ``Q(−x)``
+treats both cases of a pair alike. Two families of trees have that property, for
+any number of joints (every Q system reads two bids, and the mirror map negates
+both), and each cuts the search space:
 
 ``odd``
     Bids are odd, ``bid(−e, −ė) = −bid(e, ė)``, and every Q system is point-symmetric,
-    ``s(−b1, −b2) = s(b1, b2)``. On the ``n × n`` rule grid the mirror of rule ``r``
-    is rule ``n² − 1 − r``; the centre rule of a bid system is fixed at 0. The paper's
-    tree has 2·4 + 4·25 + 8 = 116 free genes instead of 222.
+    ``s(−b_a, −b_b) = s(b_a, b_b)``. On the ``n × n`` rule grid the mirror of rule
+    ``r`` is rule ``n² − 1 − r``; the centre rule of a bid system is fixed at 0. A tree
+    of ``J`` joints with ``B`` bid and ``K`` Q functions per input (odd ``B``) has
+    ``J(B² − 1)/2 + 2J⌈K²/2⌉ + 4J`` free genes: for the paper's tree
+    2·4 + 4·25 + 8 = 116 instead of 222. Refused for an even number of bid levels
+    (no level at 0 for the centre rule).
 ``even``
     Bids are even, ``bid(−e, −ė) = bid(e, ė)``; the Q systems stay free
-    (2·5 + 196 + 8 = 214 genes).
+    (``J⌈B²/2⌉ + 2JK² + 4J`` genes: 2·5 + 196 + 8 = 214).
 ``none``
-    The full chromosome of ``docs/conventions.md §5`` (the default).
+    The full chromosome of ``docs/conventions.md §5`` (the default), ``JB² + 2JK² + 4J``
+    genes (222, 333, 666 and 777 for 2, 3, 6 and 7 joints with ``B = 3``, ``K = 7``).
+
+The tree side holds for every arm; the *reason* to search a symmetric space, that
+mirror cases are the same problem, holds only for an arm whose dynamics are
+mirror-symmetric (planar chains of parallel axes in zero gravity, such as
+``models/planar2dof.urdf`` and ``models/planar3dof.urdf``; not gravity, not a
+general 6-joint arm). :func:`gflqr_cas.scenarios.mirror_symmetric` tests an arm.
 
 Whatever the GA searched, :meth:`Genome.expand` returns the full chromosome, so a
 trained controller is an ordinary tree in the controller-file format.

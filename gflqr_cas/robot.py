@@ -33,6 +33,9 @@ _AXES = {
 #: The paper's arm: models/planar2dof.urdf, shipped inside the package as data (a symlink in git).
 DEFAULT_URDF = Path(__file__).resolve().parent / "data" / "planar2dof.urdf"
 
+#: The paper's arm extended by a third link: models/planar3dof.urdf (shipped the same way).
+PLANAR3DOF_URDF = Path(__file__).resolve().parent / "data" / "planar3dof.urdf"
+
 _ERD_PREFIX = "erd:"
 
 
@@ -74,8 +77,10 @@ class Arm:
 def erd_urdf_path(name: str) -> Path:
     """Locate the URDF of an example-robot-data robot without importing its loaders.
 
-    The PyPI wheel ships the robot descriptions as data under ``cmeel.prefix``; the
-    directory is ``<name>_description/urdf/<name>.urdf`` for the robots we support.
+    The PyPI wheel ships the robot descriptions as data under ``cmeel.prefix``. Most
+    robots live in ``<name>_description/urdf/<name>.urdf``; others share a folder
+    (the UR arms: ``ur_description/urdf/ur5_robot.urdf``), so a robot is also found by
+    a unique file ``<name>.urdf`` or ``<name>_robot.urdf`` anywhere under ``robots/``.
     """
     try:
         files = metadata.files("example-robot-data") or []
@@ -87,6 +92,14 @@ def erd_urdf_path(name: str) -> Path:
     for f in files:
         if str(f).endswith(wanted):
             return Path(str(f.locate()))
+    others = sorted(
+        str(f)
+        for f in files
+        if "/robots/" in str(f) and Path(str(f)).name in (f"{name}.urdf", f"{name}_robot.urdf")
+    )
+    if len(others) == 1:
+        match = next(f for f in files if str(f) == others[0])
+        return Path(str(match.locate()))
     raise ModelError(f"example-robot-data has no robot named '{name}' (looked for {wanted})")
 
 
@@ -137,7 +150,9 @@ def load_arm(
     tau_max:
         Torque limits overriding the URDF ``effort`` values.
     n_joints:
-        Required number of joints (the fuzzy tree is built for 2); ``None`` accepts any.
+        Required number of joints (default 2, the paper's arm); ``None`` accepts any
+        (what :func:`gflqr_cas.dynamics.build_system` asks for: the tree is sized
+        from the arm).
 
     Raises
     ------

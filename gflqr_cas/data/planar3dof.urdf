@@ -1,0 +1,1 @@
+../../models/planar3dof.urdf
