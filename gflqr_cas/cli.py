@@ -89,13 +89,21 @@ def model_options(f: Any) -> Any:
     return f
 
 
+def _joints(kw: dict[str, Any]) -> int:
+    """Joints of the arm the model options name (sizes the per-joint options)."""
+    from .jobs.common import joint_count
+
+    return joint_count(kw.get("config_path"), kw.get("urdf"))
+
+
 def _model(kw: dict[str, Any]) -> dict[str, Any]:
     """The model options as the jobs take them (parsed, checked)."""
+    n = _joints(kw) if kw.get("tau_max") else 2
     return {
         "config_path": kw.pop("config_path"),
         "urdf": kw.pop("urdf"),
         "gravity": _opt_floats(kw.pop("gravity"), 3, "--gravity"),
-        "tau_max": _opt_floats(kw.pop("tau_max"), 2, "--tau-max"),
+        "tau_max": _opt_floats(kw.pop("tau_max"), n, "--tau-max"),
     }
 
 
@@ -114,10 +122,11 @@ def simulate(
     """Simulate one static-LQR closed loop and print Ts, IAC1, IAC2, J and success."""
     from .jobs.simulate import simulate as job
 
+    n = _joints(kw)
     out = job(
-        _floats(start, 2, "--start"),
-        _floats(target, 2, "--target"),
-        _floats(q_text, 4, "--q"),
+        _floats(start, n, "--start"),
+        _floats(target, n, "--target"),
+        _floats(q_text, 2 * n, "--q"),
         plot=plot,
         **_model(kw),
     )
@@ -212,13 +221,16 @@ def train(out_dir: str | None, resume_dir: str | None, **kw: Any) -> int:
 )
 def explain(controller: str, trace: bool, start: str, target: str, out_path: str) -> int:
     """Print a controller's rule bases as auditable tables; optionally trace one run."""
+    from .jobs.common import joint_count
     from .jobs.explain import explain as job
 
+    # The angles matter only with --trace; the controller file says how many joints.
+    n = joint_count(controller=controller) if trace else 2
     out = job(
         controller,
         trace=trace,
-        start_deg=_floats(start, 2, "--start"),
-        target_deg=_floats(target, 2, "--target"),
+        start_deg=_floats(start, n, "--start") if trace else (),
+        target_deg=_floats(target, n, "--target") if trace else (),
         out_path=out_path,
     )
     click.echo(out.text)

@@ -65,6 +65,36 @@ def controller_and_system(path: str | Path, cfg: Any | None = None) -> tuple[Any
     return ctrl, system
 
 
+def joint_count(
+    config_path: str | None = None, urdf: str | None = None, controller: str | None = None
+) -> int:
+    """Joints of the arm the options name, read cheaply (URDF or controller file only).
+
+    What the command line sizes ``--start``, ``--target``, ``--q`` and ``--tau-max``
+    by. A model or file that cannot be read counts as the paper's 2 joints: the job
+    itself then reports what is wrong with it.
+    """
+    from ..errors import GflqrError
+
+    try:
+        if controller is not None:
+            from ..artifacts import load_controller
+
+            return int(load_controller(controller).shape.n_joints)
+        import pinocchio as pin
+
+        from ..robot import _quiet_stderr, resolve_urdf
+
+        cfg = model_config(config_path, urdf)
+        _src, path = resolve_urdf(cfg.plant.urdf)
+        # Only the count is wanted: the URDF's limits and joint types are the job's
+        # to check (load_arm), with its own messages.
+        with _quiet_stderr():
+            return int(pin.buildModelFromUrdf(str(path)).njoints) - 1
+    except (GflqrError, OSError, ValueError, RuntimeError):
+        return 2
+
+
 def check_angles(system: Any, degrees: FloatSeq, option: str) -> np.ndarray:
     """Joint angles (degrees) that are finite and within the URDF's position limits.
 
