@@ -59,7 +59,14 @@ def model_record(system: System) -> dict[str, Any]:
 def make_controller(
     system: System, shape: TreeShape, genes: np.ndarray, training: dict[str, Any] | None = None
 ) -> TrainedController:
-    """Bundle a chromosome with its decoded tree and the model it belongs to."""
+    """Bundle a chromosome with its decoded tree and the model it belongs to.
+
+    Raises
+    ------
+    ConfigError
+        If the tree is sized for another number of joints than the arm has.
+    """
+    _check_joints(shape, system, "the tree shape")
     g = np.asarray(genes, dtype=np.int64)
     return TrainedController(
         shape=shape,
@@ -69,6 +76,14 @@ def make_controller(
         model=model_record(system),
         training=dict(training or {}),
     )
+
+
+def _check_joints(shape: TreeShape, system: System, where: str) -> None:
+    if shape.n_joints != system.n:
+        raise ConfigError(
+            f"{where} is for {shape.n_joints} joints; the arm "
+            f"({model_record(system)['source']}) has {system.n} joints"
+        )
 
 
 def _to_json(ctrl: TrainedController) -> dict[str, Any]:
@@ -192,6 +207,10 @@ def load_controller(path: str | Path, system: System | None = None) -> TrainedCo
 def check_compatible(ctrl: TrainedController, system: System, where: str = "controller") -> None:
     """Refuse to run a controller with an arm or settings other than its own."""
     mine = model_record(system)
+    if ctrl.shape.n_joints != system.n:
+        raise ArtifactError(
+            f"{where} has a tree for {ctrl.shape.n_joints} joints; the arm has {system.n}"
+        )
     if ctrl.model.get("urdf_sha256") != mine["urdf_sha256"]:
         raise ArtifactError(
             f"{where} was trained for another model ({ctrl.model.get('source')}, URDF sha256 "

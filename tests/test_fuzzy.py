@@ -490,7 +490,7 @@ def test_other_shape_sizes(kwargs: dict, n_bid: int, n_q: int, cards: tuple) -> 
         ({"q_mfs": 3.0}, "q_mfs"),
         ({"bid_levels": 1}, "bid_levels"),
         ({"q_levels": 1}, "q_levels"),
-        ({"n_joints": 3}, "n_joints"),
+        ({"n_joints": 1}, "n_joints"),
         ({"error_scale": 0.0}, "error_scale"),
         ({"rate_scale": -1.0}, "rate_scale"),
         ({"rate_scale": float("inf")}, "rate_scale"),

@@ -1,0 +1,370 @@
+"""More joints (issue 17): the tree for n joints, the 3-joint planar arm, a 6-joint arm.
+
+* n = 2 is the paper's tree bit for bit: sizes, wiring, and the generated C of the
+  tree and of the GF-LQR step (SHA-256 recorded before the tree was made generic).
+* n = 3, 6, 7: sizes follow ``n·B² + 2n·K² + 4n``; CasADi and numpy agree; the
+  symmetric search spaces keep ``Q(−x) = Q(x)``.
+* models/planar3dof.urdf: dynamics against Pinocchio and against a textbook planar
+  formula; static LQR and GF-LQR (a constant tree seeded from the static weights)
+  settle in the compiled engine and agree with each other.
+* erd:ur5 (6 joints, zero gravity, URDF torque limits): builds, and a static LQR
+  settles on the stated reach targets.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import replace
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+import pytest
+from helpers import fixed_genes
+
+from gflqr_cas.config import Config, PlantConfig
+from gflqr_cas.controller import gflqr_steps, static_q_steps
+from gflqr_cas.dynamics import System, build_system
+from gflqr_cas.engine import Engine, _rename
+from gflqr_cas.errors import ConfigError
+from gflqr_cas.fuzzy import (
+    TreeParams,
+    TreeShape,
+    format_tree,
+    membership_numpy,
+    tree_function,
+    tree_outputs_numpy,
+    tsk2_numpy,
+)
+from gflqr_cas.genome import Genome, bound_values, decode, encode, n_genes, random_genes
+from gflqr_cas.robot import PLANAR3DOF_URDF, load_arm, scaled_model
+from gflqr_cas.scenarios import (
+    CASE_SETS,
+    case_arrays,
+    case_set,
+    mirror_pairs,
+    mirror_symmetric,
+    reach_cases,
+    training_cases,
+)
+
+#: SHA-256 of the CasADi-generated C of the paper's tree and of its GF-LQR step,
+#: recorded at b2a6661 (before the tree took n joints) with CasADi 3.8.2.
+CASADI_VERSION = "3.8.2"
+TREE_C_SHA256 = "0bf855972d9920150a707129366a4c14850b30c9bfd024c29d5241fbdc44f118"
+TREE_C_SHA256_OTHER = {
+    (5, 3): "d4e1446fa9de5eeb6c25f3c4a00fbaaf016e9fd34c1959e77d81add3cab843f2",
+}
+STEP_C_SHA256 = "657ab8f85d01afb6c087a947db140416a8f0bb2b1eda2dc80d9bb50a02cbd636"
+
+#: Static weights (log10 q: angles 1..3, rates 1..3) that settle all 88 cases of the
+#: planar3dof set (found by a grid scan; the wrist needs a small rate weight).
+LOG10_Q3 = np.array([2.0, 1.0, 1.0, 0.3, 0.0, -1.0])
+
+
+def _engine(system: System, steps) -> Engine:
+    """The one place this file builds a compiled engine (the lead may switch it)."""
+    return Engine(steps, system.cfg.sim, system.tau_max, threads=1)
+
+
+def _c_source(fns: list[ca.Function], name: str) -> str:
+    gen = ca.CodeGenerator(name, {"with_header": False})
+    for f in fns:
+        gen.add(f)
+    return gen.dump()
+
+
+def _sha(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def system3() -> System:
+    return build_system(replace(Config(), plant=PlantConfig(urdf=str(PLANAR3DOF_URDF))))
+
+
+# ---------------------------------------------------------------------------
+# The tree for n joints
+# ---------------------------------------------------------------------------
+
+
+def test_two_joint_tree_is_the_papers() -> None:
+    sh = TreeShape()
+    assert (n_genes(sh), sh.n_rules) == (222, 2 * 9 + 4 * 49)
+    assert [sh.q_inputs(j) for j in range(4)] == [(0, 1)] * 4
+    assert [sh.partner(i) for i in range(2)] == [1, 0]
+    # The names (the chromosome's order) as the paper's tree wrote them.
+    names = [f"bid{i}_c{r}" for i in (1, 2) for r in range(9)]
+    names += [f"q{j}_c{r}" for j in (1, 2, 3, 4) for r in range(49)]
+    names += [f"q{j}_log10_{w}" for j in (1, 2, 3, 4) for w in ("lo", "hi")]
+    assert sh.param_names() == names
+
+
+def test_two_joint_tree_numpy_equals_a_direct_statement(rng) -> None:
+    """Every Q system of the 2-joint tree reads (bid1, bid2) (docs/conventions.md §5)."""
+    sh = TreeShape()
+    p = decode(sh, fixed_genes(sh))
+    e = rng.uniform(-4, 4, (300, 2))
+    ed = rng.uniform(-4, 4, (300, 2))
+    bids, s, q = tree_outputs_numpy(sh, p, e, ed)
+    b = [tsk2_numpy(e[:, i] / np.pi, ed[:, i] / np.pi, 3, p.bid_consequents[i]) for i in (0, 1)]
+    np.testing.assert_array_equal(bids, np.stack(b, axis=1))
+    for j in range(4):
+        s_j = tsk2_numpy(b[0], b[1], 7, p.q_consequents[j])
+        np.testing.assert_array_equal(s[:, j], s_j)
+        lo, hi = p.log10_bounds[j]
+        np.testing.assert_array_equal(q[:, j], 10.0 ** (lo + (hi - lo) * s_j))
+
+
+@pytest.mark.skipif(ca.__version__ != CASADI_VERSION, reason="C recorded with CasADi 3.8.2")
+def test_two_joint_generated_c_is_byte_identical(system) -> None:
+    assert _sha(_c_source([tree_function(TreeShape())], "gft")) == TREE_C_SHA256
+    for (b, k), want in TREE_C_SHA256_OTHER.items():
+        got = _sha(_c_source([tree_function(TreeShape(bid_mfs=b, q_mfs=k))], "gft"))
+        assert got == want
+    st = gflqr_steps(system, TreeShape())
+    src = _c_source([_rename(st.first, "cl_first"), _rename(st.rest, "cl_rest")], "gflqr_engine")
+    assert _sha(src) == STEP_C_SHA256
+
+
+@pytest.mark.parametrize("n", [2, 3, 6, 7])
+@pytest.mark.parametrize(("bid_mfs", "q_mfs"), [(3, 7), (5, 3), (2, 4)])
+def test_sizes_are_linear_in_the_joints(n: int, bid_mfs: int, q_mfs: int) -> None:
+    sh = TreeShape(n_joints=n, bid_mfs=bid_mfs, q_mfs=q_mfs)
+    assert sh.n_q == 2 * n
+    assert sh.n_rules == n * bid_mfs**2 + 2 * n * q_mfs**2
+    assert n_genes(sh) == sh.n_params == sh.n_rules + 4 * n
+    assert len(sh.param_names()) == len(set(sh.param_names())) == sh.n_params
+    b2, k2 = bid_mfs**2, q_mfs**2
+    if bid_mfs % 2:  # odd needs a level at 0 for the bid centre rule
+        assert Genome(sh, "odd").n_genes == n * (b2 - 1) // 2 + 2 * n * ((k2 + 1) // 2) + 4 * n
+    assert Genome(sh, "even").n_genes == n * ((b2 + 1) // 2) + 2 * n * k2 + 4 * n
+
+
+@pytest.mark.parametrize("n", [3, 6, 7])
+def test_partner_rule(n: int) -> None:
+    sh = TreeShape(n_joints=n)
+    assert [sh.partner(i) for i in range(n)] == [*range(1, n), n - 2]
+    for j in range(2 * n):
+        i = j % n
+        assert sh.q_joint(j) == i
+        assert sh.q_inputs(j) == tuple(sorted((i, i + 1 if i < n - 1 else n - 2)))
+    with pytest.raises(ValueError, match="joint index"):
+        sh.partner(n)
+    with pytest.raises(ValueError, match="Q index"):
+        sh.q_inputs(2 * n)
+
+
+def test_one_joint_is_refused() -> None:
+    with pytest.raises(ValueError, match="n_joints must be >= 2"):
+        TreeShape(n_joints=1)
+
+
+def test_three_joint_tree_casadi_numpy_and_wiring(rng) -> None:
+    sh = TreeShape(n_joints=3)
+    p = decode(sh, random_genes(sh, rng))
+    f = tree_function(sh)
+    e = rng.uniform(-4, 4, (200, 3))
+    ed = rng.uniform(-4, 4, (200, 3))
+    bids, s, q = tree_outputs_numpy(sh, p, e, ed)
+    out = f.map(200)(e.T, ed.T, np.tile(p.to_vector(), (200, 1)).T)
+    np.testing.assert_allclose(np.asarray(out[0]).T, bids, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(out[1]).T, s, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(out[2]).T, q, rtol=1e-12)
+    # q3 (angle of joint 3) and q6 (its rate) read (bid2, bid3); q1 reads (bid1, bid2).
+    for j, (a, b) in {0: (0, 1), 2: (1, 2), 5: (1, 2)}.items():
+        np.testing.assert_allclose(
+            s[:, j], tsk2_numpy(bids[:, a], bids[:, b], 7, p.q_consequents[j]), atol=1e-14
+        )
+    text = format_tree(sh, p)
+    assert "== Layer 2: s3 -> q3 (inputs bid2, bid3; s3 in [0, 1]) ==" in text
+    assert "== Layer 2: s1 -> q1 (inputs bid1, bid2; s1 in [0, 1]) ==" in text
+    assert "== Layer 1: bid3 (inputs e3/E, ė3/V; output bid3 in [-1, 1]) ==" in text
+
+
+@pytest.mark.parametrize("n", [3, 7])
+@pytest.mark.parametrize("symmetry", ["odd", "even"])
+def test_symmetric_trees_for_n_joints(n: int, symmetry: str, rng) -> None:
+    sh = TreeShape(n_joints=n)
+    g = Genome(sh, symmetry)
+    full = g.expand(np.array([g.random(rng) for _ in range(5)]))
+    np.testing.assert_array_equal(g.expand(g.reduce(full)), full)
+    e = rng.uniform(-4, 4, (100, n))
+    ed = rng.uniform(-4, 4, (100, n))
+    for row in full:
+        params = decode(sh, row)
+        bids, _, q = tree_outputs_numpy(sh, params, e, ed)
+        bids_m, _, q_m = tree_outputs_numpy(sh, params, -e, -ed)
+        np.testing.assert_allclose(bids_m, -bids if symmetry == "odd" else bids, atol=1e-12)
+        np.testing.assert_allclose(q_m, q, rtol=1e-12)
+
+
+def test_controller_file_records_the_shape(tmp_path, system3) -> None:
+    from gflqr_cas.artifacts import load_controller, make_controller, save_controller
+
+    sh = TreeShape(n_joints=3)
+    ctrl = make_controller(system3, sh, fixed_genes(sh))
+    back = load_controller(save_controller(ctrl, tmp_path / "c.json"), system3)
+    assert back.shape == sh and back.params == ctrl.params
+    with pytest.raises(ValueError, match="3 joints"):
+        make_controller(system3, TreeShape(), fixed_genes(TreeShape()))
+
+
+# ---------------------------------------------------------------------------
+# Case sets
+# ---------------------------------------------------------------------------
+
+
+def test_case_sets() -> None:
+    paper = training_cases()
+    assert [c.label for c in case_set("paper")] == [c.label for c in paper]
+    assert len(paper) == 88 and len(mirror_pairs(paper)) == 52
+    c3 = case_set("planar3dof")
+    assert len(c3) == 88 and CASE_SETS["planar3dof"].n_joints == 3
+    # Every case has a mirror image in the set (the map is an involution on the set).
+    pairs = mirror_pairs(c3)
+    assert {i for p in pairs for i in p} == set(range(88))
+    assert c3[0].label == "(0,0,0)->(0,-90,-90)"
+    assert len(case_set("planar3dof-grid45")) == 2 * (5 * 9 * 9 - 1)
+    with pytest.raises(ConfigError, match="unknown case set 'nope'"):
+        case_set("nope")
+    r = reach_cases(6)
+    assert len(r) == 14 and all(np.abs(np.degrees(c.target)).max() == 45 for c in r)
+
+
+def test_parameter_draws_take_the_joints() -> None:
+    from gflqr_cas.scenarios import parameter_draws
+
+    d = parameter_draws(5, 0.1, 0, n_joints=3)
+    assert d.shape == (5, 6) and np.all(np.abs(d - 1) <= 0.1)
+    # The 2-joint draws are unchanged: the first four columns of the same stream.
+    np.testing.assert_array_equal(
+        parameter_draws(5, 0.1, 0), np.random.default_rng(0).uniform(0.9, 1.1, (5, 4))
+    )
+
+
+# ---------------------------------------------------------------------------
+# The 3-joint planar arm
+# ---------------------------------------------------------------------------
+
+
+def _planar_mass_matrix(q: np.ndarray, m, length, r, inertia) -> np.ndarray:
+    """Textbook planar chain: M = Σ m_k Jv_kᵀ Jv_k + I_k Jw_kᵀ Jw_k (COM Jacobians)."""
+    n = len(q)
+    M = np.zeros((n, n))
+    phi = np.cumsum(q)
+    for k in range(n):
+        jv = np.zeros((2, n))
+        for i in range(k + 1):
+            # COM of link k relative to joint i, in the plane.
+            dx = sum(length[j] * np.cos(phi[j]) for j in range(i, k)) + r[k] * np.cos(phi[k])
+            dy = sum(length[j] * np.sin(phi[j]) for j in range(i, k)) + r[k] * np.sin(phi[k])
+            jv[:, i] = [-dy, dx]
+        jw = np.r_[np.ones(k + 1), np.zeros(n - k - 1)]
+        M += m[k] * jv.T @ jv + inertia[k] * np.outer(jw, jw)
+    return M
+
+
+def test_planar3dof_urdf_parameters(system3) -> None:
+    arm = load_arm(PLANAR3DOF_URDF, n_joints=3)
+    np.testing.assert_array_equal(arm.tau_max, [400.0, 150.0, 60.0])
+    masses = [arm.model.inertias[i].mass for i in (1, 2, 3)]
+    np.testing.assert_array_equal(masses, [20.0, 10.0, 5.0])
+    assert system3.n == 3 and mirror_symmetric(system3)
+    assert arm.urdf_sha256 != load_arm(None).urdf_sha256
+
+
+def test_planar3dof_dynamics_against_pinocchio_and_textbook(system3, rng) -> None:
+    model = system3.arm.model
+    data = model.createData()
+    p = system3.dyn.nominal_params
+    m, length, r = (20.0, 10.0, 5.0), (1.0, 1.0, 0.5), (0.5, 0.5, 0.25)
+    inertia = [mk * lk**2 / 3 for mk, lk in zip(m, length, strict=True)]
+    for _ in range(100):
+        q = rng.uniform(-2 * np.pi, 2 * np.pi, 3)
+        v = rng.uniform(-5, 5, 3)
+        tau = rng.uniform(-1, 1, 3) * system3.tau_max
+        M = np.asarray(system3.dyn.mass(q, p))
+        M_ref = pin.crba(model, data, q)
+        M_ref = np.triu(M_ref) + np.triu(M_ref, 1).T
+        np.testing.assert_allclose(M, M_ref, atol=1e-10)
+        # ixx of the URDF rods (0.01) does not enter a planar motion about z.
+        np.testing.assert_allclose(M, _planar_mass_matrix(q, m, length, r, inertia), atol=1e-10)
+        nle = np.asarray(system3.dyn.nle(q, v, p)).ravel()
+        np.testing.assert_allclose(nle, pin.nonLinearEffects(model, data, q, v), atol=1e-10)
+        f = np.asarray(system3.dyn.f(np.r_[q, v], tau, p)).ravel()
+        np.testing.assert_allclose(f[3:], pin.aba(model, data, q, v, tau), atol=1e-9)
+    # A scaled plant against the numeric scaled Pinocchio model.
+    scale = rng.uniform(0.8, 1.2, 6)
+    sm = scaled_model(system3.arm, scale[:3], scale[3:])
+    q, v, tau = rng.uniform(-3, 3, 3), rng.uniform(-3, 3, 3), rng.uniform(-50, 50, 3)
+    f = np.asarray(system3.dyn.f(np.r_[q, v], tau, scale)).ravel()
+    np.testing.assert_allclose(f[3:], pin.aba(sm, sm.createData(), q, v, tau), atol=1e-9)
+
+
+def _constant_tree(shape: TreeShape, log10_q: np.ndarray) -> TreeParams:
+    """A tree whose Q is ``10**log10_q`` whatever the state (bounds lo = hi on the grid)."""
+    grid = bound_values(shape)
+    on_grid = grid[np.abs(grid[:, None] - log10_q[None, :]).argmin(axis=0)]
+    np.testing.assert_allclose(on_grid, log10_q, atol=1e-12)
+    params = TreeParams(
+        bid_consequents=np.zeros((shape.n_joints, shape.bid_rules)),
+        q_consequents=np.full((shape.n_q, shape.q_rules), 0.5),
+        log10_bounds=np.stack([on_grid, on_grid], axis=1),
+    )
+    encode(shape, params)  # a chromosome writes it: the GA can seed with it
+    return params
+
+
+def test_planar3dof_static_lqr_and_gflqr_settle_in_the_engine(system3) -> None:
+    cases = case_set("planar3dof")
+    pick = [0, 4, 13, 30, 44, 60, 87]  # single- and multi-joint moves from both starts
+    x0, xs = case_arrays([cases[i] for i in pick])
+    ones = np.ones((len(pick), 6))
+    lqr = _engine(system3, static_q_steps(system3)).run(x0, xs, 10.0**LOG10_Q3, ones)
+    assert lqr.success.all(), lqr.status
+    sh = TreeShape(n_joints=3)
+    gfl = _engine(system3, gflqr_steps(system3, sh))
+    const = gfl.run(x0, xs, _constant_tree(sh, LOG10_Q3).to_vector(), ones, n_traj=1)
+    assert const.success.all(), const.status
+    # Constant Q: the GF-LQR law is the static LQR re-solved every step (to care_tol).
+    np.testing.assert_allclose(const.cost, lqr.cost, rtol=1e-3)
+    # A varied tree runs, and what the compiled tree reports is what numpy computes.
+    varied = decode(sh, fixed_genes(sh))
+    res = gfl.run(x0[:1], xs[:1], varied.to_vector(), ones[:1], n_traj=1)
+    n = res.steps[0]
+    states, aux = res.states[0, :n], res.aux[0, :n]
+    e, ed = xs[0, :3] - states[:, :3], xs[0, 3:] - states[:, 3:]
+    bids, _s, q = tree_outputs_numpy(sh, varied, e, ed)
+    np.testing.assert_allclose(aux[:, :3], bids, atol=1e-9)
+    np.testing.assert_allclose(aux[:, 3:9], q, rtol=1e-9)
+    assert membership_numpy(bids, 7).shape == (n, 3, 7)
+
+
+# ---------------------------------------------------------------------------
+# A 6-joint arm from example-robot-data
+# ---------------------------------------------------------------------------
+
+#: log10 q of the UR5 static LQR (angles 1..6, rates 1..6).
+LOG10_Q_UR5 = np.array([2.0] * 6 + [0.0] * 6)
+
+
+@pytest.fixture(scope="module")
+def ur5() -> System:
+    return build_system(replace(Config(), plant=PlantConfig(urdf="erd:ur5")))
+
+
+def test_ur5_builds(ur5) -> None:
+    assert ur5.n == 6 and ur5.arm.joint_names[0] == "shoulder_pan_joint"
+    np.testing.assert_array_equal(ur5.tau_max, [150, 150, 150, 28, 28, 28])
+    assert not np.any(ur5.arm.gravity)
+    assert not mirror_symmetric(ur5)  # a 3-D arm: the mirror premise does not hold
+    assert TreeShape(n_joints=ur5.n).n_params == 666
+
+
+@pytest.mark.slow
+def test_ur5_static_lqr_settles(ur5) -> None:
+    cases = reach_cases(6)
+    x0, xs = case_arrays(cases)
+    res = _engine(ur5, static_q_steps(ur5)).run(x0, xs, 10.0**LOG10_Q_UR5, np.ones(12))
+    assert res.success.all(), (res.status, res.ts)
