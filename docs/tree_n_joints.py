@@ -1,4 +1,4 @@
-"""Draw docs/tree_n_joints.png: the GF-LQR tree for n joints (docs/design.md, "A tree for n joints").
+"""Draw docs/tree_n_joints.png: the GF-LQR tree for n joints (docs/design.md).
 
 Run from the repository root: ``python docs/tree_n_joints.py``. The wiring is read
 from :class:`gflqr_cas.fuzzy.TreeShape` (``q_inputs``), so the figure shows what the
@@ -13,10 +13,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.axes import Axes
 
-from gflqr_cas.fuzzy import TreeShape  # noqa: E402
+from gflqr_cas.fuzzy import TreeShape
 
 
 def _box(ax: Axes, x: float, y: float, text: str, colour: str) -> None:

@@ -208,9 +208,7 @@ def mirror_pairs(cases: list[Case], atol: float = 1e-9) -> list[tuple[int, int]]
     return pairs
 
 
-def mirror_symmetric(
-    system: System, n_states: int = 20, seed: int = 0, rtol: float = 1e-9
-) -> bool:
+def mirror_symmetric(system: System, n_states: int = 20, seed: int = 0, rtol: float = 1e-9) -> bool:
     """Whether an arm's dynamics are unchanged by the mirror map ``x → −x``.
 
     Tests ``f(−x, −τ) = −f(x, τ)`` (forward dynamics) at ``n_states`` random states

@@ -1,0 +1,207 @@
+"""Cost of the closed loop as the joints grow: 2 (paper), 3 (planar3dof) and 6 (erd:ur5).
+
+Run by hand (not in CI), single-threaded BLAS for a fair reference::
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/joints.py [--arms 2,3,6] [--fresh-cache]
+
+For each arm it prints
+
+* the time to build the step Functions (CasADi graph), to generate their C, and to
+  compile it (``--fresh-cache`` compiles into an empty cache, so the compile time is
+  real; otherwise a cached library is reused and the compile time is ~0);
+* the per-step cost in µs of the compiled static LQR and GF-LQR steps (one thread,
+  a batch of the arm's cases; GF-LQR with a constant tree at the static weights, so
+  both laws settle and the steps are comparable), with the cold Riccati solves;
+* the same step as a straightforward numpy/scipy loop measured in the same run
+  (Pinocchio ``aba`` inside RK4; for GF-LQR the numpy tree, Pinocchio's ABA
+  derivatives and ``scipy.linalg.solve_continuous_are`` every step), and the
+  ratio reference / compiled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+import scipy.linalg as sla
+
+from gflqr_cas.config import Config, PlantConfig
+from gflqr_cas.controller import StepFunctions, gflqr_steps, lqr_gain, static_q_steps
+from gflqr_cas.dynamics import System, build_system
+from gflqr_cas.engine import CFLAGS, Engine, _rename
+from gflqr_cas.fuzzy import TreeParams, TreeShape, tree_outputs_numpy
+from gflqr_cas.genome import bound_values
+from gflqr_cas.robot import PLANAR3DOF_URDF
+from gflqr_cas.scenarios import Case, case_arrays, case_set, reach_cases, training_cases
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """An arm of the benchmark: its model, a few cases and static weights that settle them."""
+
+    label: str
+    urdf: str | None
+    log10_q: np.ndarray
+
+    def cases(self, n: int) -> list[Case]:
+        if self.urdf is None:
+            return training_cases()[::8]
+        if n == 3:
+            return case_set("planar3dof")[::8]
+        return reach_cases(n)
+
+
+ARMS = {
+    2: ArmSpec("planar2dof (paper)", None, np.array([2.0, 1.9, 0.3, 0.2])),
+    3: ArmSpec("planar3dof", str(PLANAR3DOF_URDF), np.array([2.0, 1.0, 1.0, 0.3, 0.0, -1.0])),
+    6: ArmSpec("erd:ur5", "erd:ur5", np.array([2.0] * 6 + [0.0] * 6)),
+}
+
+
+def make_engine(system: System, steps: StepFunctions) -> tuple[Engine, float, float]:
+    """Compile a law; returns the engine, codegen seconds and compile seconds.
+
+    The one place this benchmark builds an engine. Codegen is timed on its own (the
+    same ``CodeGenerator`` call the engine makes), then the engine builds (and
+    compiles, unless the library is cached).
+    """
+    t0 = time.perf_counter()
+    gen = ca.CodeGenerator("gflqr_engine", {"with_header": False})
+    gen.add(_rename(steps.first, "cl_first"))
+    gen.add(_rename(steps.rest, "cl_rest"))
+    gen.dump()
+    t_gen = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    eng = Engine(steps, system.cfg.sim, system.tau_max, threads=1)
+    t_build = time.perf_counter() - t0
+    return eng, t_gen, max(t_build - t_gen, 0.0)
+
+
+def constant_tree(shape: TreeShape, log10_q: np.ndarray) -> TreeParams:
+    """A tree with ``Q = 10**log10_q`` in every state (``lo = hi`` on the bound grid)."""
+    grid = bound_values(shape)
+    on_grid = grid[np.abs(grid[:, None] - log10_q[None, :]).argmin(axis=0)]
+    return TreeParams(
+        bid_consequents=np.zeros((shape.n_joints, shape.bid_rules)),
+        q_consequents=np.full((shape.n_q, shape.q_rules), 0.5),
+        log10_bounds=np.stack([on_grid, on_grid], axis=1),
+    )
+
+
+def reference_per_step(system: System, case: Case, law, n_steps: int) -> float:
+    """Seconds per step of a numpy/Pinocchio/scipy closed loop (no early stop)."""
+    model = system.arm.model
+    data = model.createData()
+    n = system.n
+    dt = system.cfg.sim.dt
+    lim = system.tau_max
+
+    def f(x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        return np.concatenate([x[n:], pin.aba(model, data, x[:n], x[n:], tau)])
+
+    x = case.x0.copy()
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        tau = np.clip(law(x), -lim, lim)
+        k1 = f(x, tau)
+        k2 = f(x + 0.5 * dt * k1, tau)
+        k3 = f(x + 0.5 * dt * k2, tau)
+        k4 = f(x + dt * k3, tau)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return (time.perf_counter() - t0) / n_steps
+
+
+def linearize_numeric(system: System, xstar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` at ``xstar`` and zero torque from Pinocchio's ABA derivatives."""
+    model = system.arm.model
+    data = model.createData()
+    n = system.n
+    pin.computeABADerivatives(model, data, xstar[:n], xstar[n:], np.zeros(n))
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, :n] = data.ddq_dq
+    A[n:, n:] = data.ddq_dv
+    Minv = np.triu(data.Minv) + np.triu(data.Minv, 1).T
+    return A, np.vstack([np.zeros((n, n)), Minv])
+
+
+def engine_per_step(eng: Engine, x0: np.ndarray, xs: np.ndarray, ctrl: np.ndarray) -> tuple:
+    plant = np.ones(eng.nplant)
+    t0 = time.perf_counter()
+    res = eng.run(x0, xs, ctrl, plant)
+    wall = time.perf_counter() - t0
+    return wall / res.steps.sum(), res
+
+
+def bench(n: int, repeats: int) -> None:
+    spec = ARMS[n]
+    cfg = replace(Config(), plant=PlantConfig(urdf=spec.urdf)) if spec.urdf else Config()
+    system = build_system(cfg)
+    cases = spec.cases(n)
+    x0, xs = case_arrays(cases)
+    q = 10.0**spec.log10_q
+    shape = TreeShape(n_joints=n)
+    tree = constant_tree(shape, spec.log10_q)
+    print(
+        f"\n{spec.label}: {n} joints, {len(cases)} cases, tree {shape.n_params} genes "
+        f"({shape.n_rules} rules)",
+        flush=True,
+    )
+    for name in ("static LQR", "GF-LQR"):
+        t0 = time.perf_counter()
+        steps = static_q_steps(system) if name == "static LQR" else gflqr_steps(system, shape)
+        t_graph = time.perf_counter() - t0
+        eng, t_gen, t_cc = make_engine(system, steps)
+        ctrl = q if name == "static LQR" else tree.to_vector()
+        per, res = min(
+            (engine_per_step(eng, x0, xs, ctrl) for _ in range(repeats)), key=lambda r: r[0]
+        )
+        c = cases[0]
+        if name == "static LQR":
+            K = lqr_gain(system, c.xstar, q)
+
+            def law(x: np.ndarray, K: np.ndarray = K, c: Case = c) -> np.ndarray:
+                return -K @ (x - c.xstar)
+        else:
+            A, B = linearize_numeric(system, c.xstar)
+            r = system.cfg.lqr.r
+
+            def law(x: np.ndarray, A=A, B=B, r=r, c: Case = c) -> np.ndarray:
+                _b, _s, qq = tree_outputs_numpy(shape, tree, c.xstar[:n] - x[:n], -x[n:])
+                P = sla.solve_continuous_are(A, B, np.diag(qq), r * np.eye(n), balanced=False)
+                return -(B.T @ P / r) @ (x - c.xstar)
+
+        ref = min(reference_per_step(system, c, law, 200) for _ in range(repeats))
+        print(
+            f"  {name:<10} graph {t_graph:6.1f} s  codegen {t_gen:6.1f} s  compile {t_cc:7.1f} s"
+            f"  | C {per * 1e6:9.2f} us/step  numpy/scipy {ref * 1e6:9.1f} us/step"
+            f"  ratio {ref / per:6.1f}  | settled {int(res.success.sum())}/{len(cases)},"
+            f" cold solves/run {res.cold_solves.mean():.2f}",
+            flush=True,
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--arms", default="2,3,6", help="joint counts to run (of 2, 3, 6)")
+    ap.add_argument("--repeats", type=int, default=3, help="best of this many timings")
+    ap.add_argument("--fresh-cache", action="store_true", help="compile into an empty cache")
+    args = ap.parse_args()
+    if os.environ.get("OPENBLAS_NUM_THREADS") != "1":
+        print("note: set OPENBLAS_NUM_THREADS=1 for a single-threaded reference")
+    arms = [int(a) for a in args.arms.split(",")]
+    if args.fresh_cache:
+        os.environ["GFLQR_CAS_CACHE"] = tempfile.mkdtemp(prefix="gflqr-bench-")
+    print(f"CasADi {ca.__version__}; engine flags {' '.join(CFLAGS)}")
+    for n in arms:
+        bench(n, args.repeats)
+
+
+if __name__ == "__main__":
+    main()
