@@ -131,10 +131,21 @@ def linearize_numeric(system: System, xstar: np.ndarray) -> tuple[np.ndarray, np
     return A, np.vstack([np.zeros((n, n)), Minv])
 
 
-def engine_per_step(eng: Engine, x0: np.ndarray, xs: np.ndarray, ctrl: np.ndarray) -> tuple:
+def engine_per_step(
+    eng: Engine, x0: np.ndarray, xs: np.ndarray, ctrl: np.ndarray, seconds: float = 2.0
+) -> tuple:
+    """Seconds per step of one engine thread, on the cases tiled to about ``seconds`` of work.
+
+    A first pass over the cases sizes the batch, so that per-call overhead (ctypes,
+    buffers) is negligible for the cheap laws too.
+    """
     plant = np.ones(eng.nplant)
     t0 = time.perf_counter()
-    res = eng.run(x0, xs, ctrl, plant)
+    eng.run(x0, xs, ctrl, plant)
+    reps = int(np.clip(seconds / max(time.perf_counter() - t0, 1e-9), 1, 2000))
+    bx0, bxs = np.tile(x0, (reps, 1)), np.tile(xs, (reps, 1))
+    t0 = time.perf_counter()
+    res = eng.run(bx0, bxs, ctrl, plant)
     wall = time.perf_counter() - t0
     return wall / res.steps.sum(), res
 
@@ -181,7 +192,7 @@ def bench(n: int, repeats: int) -> None:
         print(
             f"  {name:<10} graph {t_graph:6.1f} s  codegen {t_gen:6.1f} s  compile {t_cc:7.1f} s"
             f"  | C {per * 1e6:9.2f} us/step  numpy/scipy {ref * 1e6:9.1f} us/step"
-            f"  ratio {ref / per:6.1f}  | settled {int(res.success.sum())}/{len(cases)},"
+            f"  ratio {ref / per:6.1f}  | settled {int(res.success.sum())}/{len(res.status)},"
             f" cold solves/run {res.cold_solves.mean():.2f}",
             flush=True,
         )

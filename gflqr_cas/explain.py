@@ -217,14 +217,14 @@ class Trace:
         State at which each control was computed (rad, rad/s).
     inputs : numpy.ndarray, shape (N, 2n)
         Bid-system inputs as the tree sees them, clipped to ``[-1, 1]``:
-        ``e1/E, ė1/V, e2/E, ė2/V`` with ``e = x* − x``, ``ė = −θ̇``.
+        ``e1/E, ė1/V, …, en/E, ėn/V`` with ``e = x* − x``, ``ė = −θ̇``.
     bids : numpy.ndarray, shape (N, n)
     q : numpy.ndarray, shape (N, 2n)
         Bids and Q diagonal the compiled law used (its ``aux`` output).
     u, tau : numpy.ndarray, shape (N, n)
         Unsaturated and applied torque (N m).
     rules : dict of str to list of RuleFiring
-        Per system (``bid1``, ``bid2``, ``q1`` … ``q4``), the strongest-firing
+        Per system (``bid1`` … ``bid{n}``, ``q1`` … ``q{2n}``), the strongest-firing
         rule at each step.
     """
 
@@ -358,7 +358,7 @@ def _simulate(
     raise ValueError(f"backend must be 'engine' or 'casadi', got {backend!r}")
 
 
-def _two(values: ArrayLike, what: str, n: int) -> FloatArray:
+def _angles(values: ArrayLike, what: str, n: int) -> FloatArray:
     arr = np.asarray(values, dtype=np.float64).ravel()
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{what} must be {n} finite angles in degrees, got {np.asarray(values)}")
@@ -409,8 +409,8 @@ def compute_trace(
     """
     check_compatible(ctrl, system)
     n = system.n
-    x0 = np.r_[np.radians(_two(start_deg, "start", n)), np.zeros(n)]
-    xstar = np.r_[np.radians(_two(target_deg, "target", n)), np.zeros(n)]
+    x0 = np.r_[np.radians(_angles(start_deg, "start", n)), np.zeros(n)]
+    xstar = np.r_[np.radians(_angles(target_deg, "target", n)), np.zeros(n)]
     pp = system.dyn.nominal_params if plant is None else np.asarray(plant, dtype=np.float64)
     result = _simulate(system, ctrl, x0, xstar, pp, backend, engine)
     if result.states is None or result.torques is None:
@@ -467,8 +467,9 @@ def trace_columns(shape: TreeShape) -> list[str]:
     -------
     list of str
         ``step, t_s, theta1_deg, …, dtheta1_deg_per_s, …, e1_over_E, edot1_over_V, …,
-        bid1, bid2, q1 … q4``, then per system ``<sys>_rule``, ``<sys>_rule_strength``,
-        ``<sys>_rule_text``, then ``u1_Nm, u2_Nm, tau1_Nm, tau2_Nm``.
+        bid1 … bid{n}, q1 … q{2n}``, then per system ``<sys>_rule``,
+        ``<sys>_rule_strength``, ``<sys>_rule_text``, then ``u1_Nm … u{n}_Nm,
+        tau1_Nm … tau{n}_Nm`` (``n`` joints).
     """
     n = shape.n_joints
     cols = ["step", "t_s"]

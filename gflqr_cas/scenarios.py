@@ -88,16 +88,34 @@ def grid_cases(
     return cases
 
 
-def training_cases(cfg: CasesConfig | None = None) -> list[Case]:
+def training_cases(cfg: CasesConfig | None = None, n_joints: int | None = None) -> list[Case]:
     """The cases of a ``[cases]`` table; the defaults are the paper's 88.
 
     The table's grids are ``theta1_targets`` for joint 1 and ``theta2_targets`` for
     every other joint (the starts fix the number of joints), so a ``[cases]`` table
-    with 3-angle starts describes a 3-joint set on the same 45° grid (808 cases by
-    default; :func:`case_set` names smaller ones).
+    with 3-angle starts describes a 3-joint set: with ``theta2_targets = [-90, 0,
+    90]`` it is the named set ``"planar3dof"``, with the default grids the 808 cases
+    of ``"planar3dof-grid45"`` (:func:`case_set`).
+
+    Parameters
+    ----------
+    cfg : CasesConfig, optional
+        The table (default: the paper's).
+    n_joints : int, optional
+        The arm's joint count; when given, starts of another length are refused.
+
+    Raises
+    ------
+    ConfigError
+        If the starts do not all have the same length, or not ``n_joints`` angles.
     """
     cfg = cfg or CasesConfig()
     n = len(cfg.starts[0]) if cfg.starts else 2
+    if n_joints is not None and n != n_joints:
+        raise ConfigError(
+            f"[cases] starts have {n} angles but the arm has {n_joints} joints: give "
+            f"{n_joints}-angle starts in [cases] (e.g. {tuple([0.0] * n_joints)})"
+        )
     grids = (tuple(cfg.theta1_targets),) + (tuple(cfg.theta2_targets),) * (n - 1)
     return grid_cases(tuple(tuple(s) for s in cfg.starts), grids)
 

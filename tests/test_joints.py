@@ -232,6 +232,19 @@ def test_case_sets() -> None:
     assert len(r) == 14 and all(np.abs(np.degrees(c.target)).max() == 45 for c in r)
 
 
+def test_cases_table_for_three_joints() -> None:
+    from pathlib import Path
+
+    from gflqr_cas.config import load_config
+
+    cfg = load_config(Path(__file__).parents[1] / "models/planar3dof.toml")
+    got = training_cases(cfg.cases, n_joints=3)
+    assert [c.label for c in got] == [c.label for c in case_set("planar3dof")]
+    assert cfg.plant.urdf == "models/planar3dof.urdf"
+    with pytest.raises(ConfigError, match="starts have 2 angles but the arm has 3 joints"):
+        training_cases(None, n_joints=3)
+
+
 def test_parameter_draws_take_the_joints() -> None:
     from gflqr_cas.scenarios import parameter_draws
 
@@ -368,3 +381,20 @@ def test_ur5_static_lqr_settles(ur5) -> None:
     x0, xs = case_arrays(cases)
     res = _engine(ur5, static_q_steps(ur5)).run(x0, xs, 10.0**LOG10_Q_UR5, np.ones(12))
     assert res.success.all(), (res.status, res.ts)
+
+
+def test_explain_and_trace_for_three_joints(system3, tmp_path) -> None:
+    from gflqr_cas.artifacts import make_controller
+    from gflqr_cas.explain import compute_trace, explain_text, trace_columns, write_trace
+
+    sh = TreeShape(n_joints=3)
+    ctrl = make_controller(system3, sh, encode(sh, _constant_tree(sh, LOG10_Q3)))
+    text = explain_text(ctrl)
+    assert "Q = diag(q1..q6) on the state [θ1, θ2, θ3, θ̇1, θ̇2, θ̇3]" in text
+    assert "inputs bid2, bid3" in text
+    tr = compute_trace(system3, ctrl, [0, 0, 0], [0, -90, -90])
+    assert tr.result.status == 0 and tr.q.shape == (tr.steps, 6)
+    np.testing.assert_allclose(tr.q, np.broadcast_to(10.0**LOG10_Q3, tr.q.shape), rtol=1e-12)
+    out = write_trace(tr, sh, tmp_path / "t.csv")
+    header = out.read_text().splitlines()[0].split(",")
+    assert header == trace_columns(sh) and "tau3_Nm" in header and "q6_rule_text" in header
