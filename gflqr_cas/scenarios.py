@@ -260,6 +260,38 @@ def mirror_symmetric(system: System, n_states: int = 20, seed: int = 0, rtol: fl
     return True
 
 
+def inertia_scaled_log10_q(
+    system: System, omega: float = 6.0, at: np.ndarray | None = None
+) -> np.ndarray:
+    """Static LQR weights (``log10 q``) that give every joint about the same bandwidth.
+
+    Each joint is treated as a decoupled double integrator ``M_ii θ̈ = τ`` (``M`` at
+    ``at``, default all angles 0) with ``R = r``: ``q_i = r (M_ii ω²)²`` puts its
+    closed-loop natural frequency at ``ω`` and ``q_{n+i} = r (M_ii ω)²`` adds damping.
+    A starting point for arms without a baseline table: equal weights on a 6-joint
+    arm whose wrist is 250 times lighter than its shoulder drive the wrist's gain far
+    past what the 16.7 ms hold can follow, and the loop limit-cycles.
+
+    Parameters
+    ----------
+    system : gflqr_cas.dynamics.System
+        The arm (its nominal mass matrix and ``[lqr] r``).
+    omega : float
+        Target bandwidth in rad/s (6 settles the 6-joint UR5 reach cases).
+    at : numpy.ndarray, optional
+        Joint angles at which ``M`` is taken.
+
+    Returns
+    -------
+    numpy.ndarray, shape (2n,)
+    """
+    n = system.n
+    q = np.zeros(n) if at is None else np.asarray(at, dtype=float)
+    inertia = np.diag(np.asarray(system.dyn.mass(q, system.dyn.nominal_params)))
+    r = system.cfg.lqr.r
+    return np.log10(np.r_[r * (inertia * omega**2) ** 2, r * (inertia * omega) ** 2])
+
+
 def case_arrays(cases: list[Case]) -> tuple[np.ndarray, np.ndarray]:
     """Stack cases into ``(x0, xstar)`` arrays of shape ``(n_cases, 2n)``."""
     return np.array([c.x0 for c in cases]), np.array([c.xstar for c in cases])

@@ -42,6 +42,7 @@ from gflqr_cas.scenarios import (
     CASE_SETS,
     case_arrays,
     case_set,
+    inertia_scaled_log10_q,
     mirror_pairs,
     mirror_symmetric,
     reach_cases,
@@ -358,9 +359,6 @@ def test_planar3dof_static_lqr_and_gflqr_settle_in_the_engine(system3) -> None:
 # A 6-joint arm from example-robot-data
 # ---------------------------------------------------------------------------
 
-#: log10 q of the UR5 static LQR (angles 1..6, rates 1..6).
-LOG10_Q_UR5 = np.array([2.0] * 6 + [0.0] * 6)
-
 
 @pytest.fixture(scope="module")
 def ur5() -> System:
@@ -375,12 +373,26 @@ def test_ur5_builds(ur5) -> None:
     assert TreeShape(n_joints=ur5.n).n_params == 666
 
 
+def _ur5_log10_q(ur5: System) -> np.ndarray:
+    """Inertia-scaled weights (6 rad/s) rounded to the 0.1-decade bound grid."""
+    return np.round(inertia_scaled_log10_q(ur5, 6.0), 1)
+
+
 @pytest.mark.slow
 def test_ur5_static_lqr_settles(ur5) -> None:
+    """The 14 reach cases (each joint ±45°, all +45°, alternating) settle.
+
+    Slow: the first build generates and compiles 7 MB of C (about 5 minutes).
+    """
     cases = reach_cases(6)
     x0, xs = case_arrays(cases)
-    res = _engine(ur5, static_q_steps(ur5)).run(x0, xs, 10.0**LOG10_Q_UR5, np.ones(12))
+    lq = _ur5_log10_q(ur5)
+    eng = _engine(ur5, static_q_steps(ur5))
+    res = eng.run(x0, xs, 10.0**lq, np.ones(12))
     assert res.success.all(), (res.status, res.ts)
+    # Equal weights do not: the light wrist's gain outruns the 16.7 ms hold.
+    flat = eng.run(x0, xs, 10.0 ** np.r_[[2.0] * 6, [0.0] * 6], np.ones(12))
+    assert not flat.success.any()
 
 
 def test_explain_and_trace_for_three_joints(system3, tmp_path) -> None:
