@@ -86,4 +86,5 @@ def simulate(
             plot_path,
             title=f"({start}) -> ({target}) deg, Q = diag({fmt})",
         )
-    return SimulateOutcome(result.summary(), dict(UNITS), plot_path)
+    units = dict(UNITS) | {f"IAC{i + 1}": "N·m·s" for i in range(system.n)}
+    return SimulateOutcome(result.summary(), units, plot_path)
