@@ -410,3 +410,21 @@ def test_explain_and_trace_for_three_joints(system3, tmp_path) -> None:
     out = write_trace(tr, sh, tmp_path / "t.csv")
     header = out.read_text().splitlines()[0].split(",")
     assert header == trace_columns(sh) and "tau3_Nm" in header and "q6_rule_text" in header
+
+
+def test_cli_simulate_takes_the_arms_joint_count(capsys) -> None:
+    from gflqr_cas.cli import main
+
+    urdf = ["--urdf", str(PLANAR3DOF_URDF)]
+    sim = ["simulate", *urdf, "--start", "0,0,0", "--target", "0,-90,-90"]
+    assert main([*sim, "--q", "100,10,10,2,1,0.1"]) == 0
+    values = dict(line.split(" = ", 1) for line in capsys.readouterr().out.strip().splitlines())
+    assert values["success"] == "True" and values["IAC3"].endswith(" N·m·s")
+    ts, *iac = (float(values[k].split()[0]) for k in ("Ts", "IAC1", "IAC2", "IAC3"))
+    assert float(values["J"].split()[0]) == pytest.approx(
+        ts + iac[0] / 400 + iac[1] / 150 + iac[2] / 60, rel=1e-5
+    )
+    assert main([*sim, "--q", "1,1,1,1"]) != 0
+    assert "--q must be 6 comma-separated numbers" in capsys.readouterr().err
+    assert main(["simulate", *urdf, "--start", "0,0", "--target", "0,0,9", "--q", "1,1,1,1,1,1"])
+    assert "--start must be 3" in capsys.readouterr().err
