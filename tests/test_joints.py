@@ -428,3 +428,40 @@ def test_cli_simulate_takes_the_arms_joint_count(capsys) -> None:
     assert "--q must be 6 comma-separated numbers" in capsys.readouterr().err
     assert main(["simulate", *urdf, "--start", "0,0", "--target", "0,0,9", "--q", "1,1,1,1,1,1"])
     assert "--start must be 3" in capsys.readouterr().err
+
+
+def _scheduled_tree(shape: TreeShape, log10_q: np.ndarray, spread: float) -> TreeParams:
+    """A hand-made schedule around static weights: stiffer near the target.
+
+    Bids follow the angle error (``bid ≈ e/E``); every Q system outputs 1 when both
+    of its bids are zero and 0 when either is ±1, so ``log10 q`` moves from
+    ``log10_q − spread`` far from the target to ``log10_q + spread`` on it.
+    """
+    from gflqr_cas.fuzzy import mf_centres
+
+    cb, cq = mf_centres(shape.bid_mfs), mf_centres(shape.q_mfs)
+    bid = np.tile(np.repeat(cb, shape.bid_mfs), (shape.n_joints, 1))
+    near = 1.0 - np.maximum(np.abs(cq)[:, None], np.abs(cq)[None, :]).ravel()
+    levels = shape.n_q_levels - 1
+    q = np.tile(np.round(near * levels) / levels, (shape.n_q, 1))
+    params = TreeParams(bid, q, np.stack([log10_q - spread, log10_q + spread], axis=1))
+    encode(shape, params)  # on the gene grids: a chromosome the GA could start from
+    return params
+
+
+@pytest.mark.slow
+def test_ur5_gflqr_settles(ur5) -> None:
+    """GF-LQR on the 6-joint arm settles the 14 reach cases, constant and scheduled.
+
+    Slow: the GF-LQR step of a 6-joint arm is 18.7 MB of C (about 15 minutes to
+    compile once on a loaded 2-core machine; the library is then cached).
+    The tree's bound range is widened to [-7, 5] (0.1-decade grid): the UR5's wrist
+    needs weights near 1e-6 with R = 1e-4 I.
+    """
+    shape = TreeShape(n_joints=6, log10_min=-7.0, log10_max=5.0, bound_grid=121)
+    x0, xs = case_arrays(reach_cases(6))
+    lq = _ur5_log10_q(ur5)
+    eng = _engine(ur5, gflqr_steps(ur5, shape))
+    for params in (_constant_tree(shape, lq), _scheduled_tree(shape, lq, 0.3)):
+        res = eng.run(x0, xs, params.to_vector(), np.ones(12))
+        assert res.success.all(), (res.status, res.ts)
