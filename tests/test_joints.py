@@ -343,6 +343,10 @@ def test_planar3dof_static_lqr_and_gflqr_settle_in_the_engine(system3) -> None:
     assert const.success.all(), const.status
     # Constant Q: the GF-LQR law is the static LQR re-solved every step (to care_tol).
     np.testing.assert_allclose(const.cost, lqr.cost, rtol=1e-3)
+    # A scheduled tree (stiffer near the target) settles too.
+    sched = gfl.run(x0, xs, _scheduled_tree(sh, LOG10_Q3, 0.3).to_vector(), ones)
+    assert sched.success.all(), sched.status
+    assert not np.allclose(sched.cost, const.cost)
     # A varied tree runs, and what the compiled tree reports is what numpy computes.
     varied = decode(sh, fixed_genes(sh))
     res = gfl.run(x0[:1], xs[:1], varied.to_vector(), ones[:1], n_traj=1)
