@@ -36,9 +36,15 @@ from gflqr_cas.controller import StepFunctions, gflqr_steps, lqr_gain, static_q_
 from gflqr_cas.dynamics import System, build_system
 from gflqr_cas.engine import CFLAGS, Engine, _rename
 from gflqr_cas.fuzzy import TreeParams, TreeShape, tree_outputs_numpy
-from gflqr_cas.genome import bound_values
 from gflqr_cas.robot import PLANAR3DOF_URDF
-from gflqr_cas.scenarios import Case, case_arrays, case_set, reach_cases, training_cases
+from gflqr_cas.scenarios import (
+    Case,
+    case_arrays,
+    case_set,
+    inertia_scaled_log10_q,
+    reach_cases,
+    training_cases,
+)
 
 
 @dataclass(frozen=True)
@@ -47,7 +53,7 @@ class ArmSpec:
 
     label: str
     urdf: str | None
-    log10_q: np.ndarray
+    log10_q: np.ndarray | None  # None: inertia-scaled (scenarios.inertia_scaled_log10_q)
 
     def cases(self, n: int) -> list[Case]:
         if self.urdf is None:
@@ -60,7 +66,7 @@ class ArmSpec:
 ARMS = {
     2: ArmSpec("planar2dof (paper)", None, np.array([2.0, 1.9, 0.3, 0.2])),
     3: ArmSpec("planar3dof", str(PLANAR3DOF_URDF), np.array([2.0, 1.0, 1.0, 0.3, 0.0, -1.0])),
-    6: ArmSpec("erd:ur5", "erd:ur5", np.array([2.0] * 6 + [0.0] * 6)),
+    6: ArmSpec("erd:ur5", "erd:ur5", None),
 }
 
 
@@ -84,13 +90,15 @@ def make_engine(system: System, steps: StepFunctions) -> tuple[Engine, float, fl
 
 
 def constant_tree(shape: TreeShape, log10_q: np.ndarray) -> TreeParams:
-    """A tree with ``Q = 10**log10_q`` in every state (``lo = hi`` on the bound grid)."""
-    grid = bound_values(shape)
-    on_grid = grid[np.abs(grid[:, None] - log10_q[None, :]).argmin(axis=0)]
+    """A tree with ``Q = 10**log10_q`` in every state (``lo = hi``).
+
+    Not validated against the shape's bound range: the compiled tree takes any
+    bounds (the UR5's wrist weights lie below the default ``log10_min = -2``).
+    """
     return TreeParams(
         bid_consequents=np.zeros((shape.n_joints, shape.bid_rules)),
         q_consequents=np.full((shape.n_q, shape.q_rules), 0.5),
-        log10_bounds=np.stack([on_grid, on_grid], axis=1),
+        log10_bounds=np.stack([log10_q, log10_q], axis=1),
     )
 
 
@@ -156,9 +164,10 @@ def bench(n: int, repeats: int) -> None:
     system = build_system(cfg)
     cases = spec.cases(n)
     x0, xs = case_arrays(cases)
-    q = 10.0**spec.log10_q
+    lq = spec.log10_q if spec.log10_q is not None else inertia_scaled_log10_q(system, 6.0)
+    q = 10.0**lq
     shape = TreeShape(n_joints=n)
-    tree = constant_tree(shape, spec.log10_q)
+    tree = constant_tree(shape, lq)
     print(
         f"\n{spec.label}: {n} joints, {len(cases)} cases, tree {shape.n_params} genes "
         f"({shape.n_rules} rules)",
