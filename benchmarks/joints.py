@@ -90,11 +90,7 @@ def make_engine(system: System, steps: StepFunctions) -> tuple[Engine, float, fl
 
 
 def constant_tree(shape: TreeShape, log10_q: np.ndarray) -> TreeParams:
-    """A tree with ``Q = 10**log10_q`` in every state (``lo = hi``).
-
-    Not validated against the shape's bound range: the compiled tree takes any
-    bounds (the UR5's wrist weights lie below the default ``log10_min = -2``).
-    """
+    """A tree with ``Q = 10**log10_q`` in every state (``lo = hi``)."""
     return TreeParams(
         bid_consequents=np.zeros((shape.n_joints, shape.bid_rules)),
         q_consequents=np.full((shape.n_q, shape.q_rules), 0.5),
@@ -166,7 +162,9 @@ def bench(n: int, repeats: int) -> None:
     x0, xs = case_arrays(cases)
     lq = spec.log10_q if spec.log10_q is not None else inertia_scaled_log10_q(system, 6.0)
     q = 10.0**lq
-    shape = TreeShape(n_joints=n)
+    # A wide bound range (the bounds are parameters, not constants of the compiled
+    # tree, so the C is the same): the UR5 wrist's weights lie below 1e-2.
+    shape = TreeShape(n_joints=n, log10_min=-8.0, log10_max=6.0, bound_grid=141)
     tree = constant_tree(shape, lq)
     print(
         f"\n{spec.label}: {n} joints, {len(cases)} cases, tree {shape.n_params} genes "
