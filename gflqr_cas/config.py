@@ -208,9 +208,19 @@ def _coerce(section: str, name: str, value: Any, default: Any) -> Any:
     if (section, name) == ("plant", "tau_max"):
         return _numbers(where, value)
     if (section, name) == ("cases", "starts"):
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where} must be a list of [theta1, theta2] pairs, got {value!r}")
-        return tuple(_numbers(f"{where}[{i}]", v, 2) for i, v in enumerate(value))
+        if not isinstance(value, (list, tuple)) or not value:
+            raise ConfigError(
+                f"{where} must be a list of starts (one angle per joint), got {value!r}"
+            )
+        # One number per joint: the first start fixes the count (the arm checks it), and
+        # a tree needs at least two joints.
+        first = value[0]
+        n = len(first) if isinstance(first, (list, tuple)) else None
+        if n is not None and n < 2:
+            raise ConfigError(
+                f"{where}[0] must have at least 2 numbers (one per joint), got {n}: {list(first)!r}"
+            )
+        return tuple(_numbers(f"{where}[{i}]", v, n) for i, v in enumerate(value))
     if section == "cases" and isinstance(default, tuple):
         return _numbers(where, value)
     if isinstance(value, list):
@@ -315,8 +325,12 @@ def validate(cfg: Config) -> None:
     if p.tau_max is not None and not all(v > 0 for v in p.tau_max):
         raise ConfigError(f"[plant] tau_max must be positive, got {p.tau_max!r}")
     c = cfg.cases
-    if not c.starts or any(len(st) != 2 for st in c.starts):
-        raise ConfigError(f"[cases] starts must be a non-empty list of pairs, got {c.starts!r}")
+    # One angle per joint (the arm checks the count; a tree needs at least two joints).
+    if not c.starts or len(c.starts[0]) < 2 or any(len(st) != len(c.starts[0]) for st in c.starts):
+        raise ConfigError(
+            f"[cases] starts must be a non-empty list of starts with the same number (at "
+            f"least 2) of angles, one per joint, got {c.starts!r}"
+        )
     for name in ("theta1_targets", "theta2_targets"):
         if not getattr(c, name):
             raise ConfigError(f"[cases] {name} must not be empty")

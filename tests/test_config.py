@@ -28,7 +28,7 @@ from gflqr_cas.config import Config, ConfigError, config_from_dict, load_config
         ({"plant": {"gravity": [0, "g", 0]}}, "[plant] gravity[1] must be a number, got 'g'"),
         ({"plant": {"gravity": [0, math.nan, 0]}}, "[plant] gravity must be finite"),
         ({"plant": {"tau_max": [1.0, 0.0]}}, "[plant] tau_max must be positive"),
-        ({"cases": {"starts": [[0.0]]}}, "[cases] starts[0] must have 2 numbers, got 1"),
+        ({"cases": {"starts": [[0.0]]}}, "[cases] starts[0] must have at least 2 numbers"),
         ({"cases": {"starts": [[0.0, math.inf]]}}, "[cases] starts must be finite"),
         ({"cases": {"theta1_targets": "0, 45"}}, "[cases] theta1_targets must be a list"),
         ({"cases": {"theta2_targets": []}}, "[cases] theta2_targets must not be empty"),

@@ -183,13 +183,17 @@ def _open_new_run(request: TrainRequest) -> Any:
     cfg = model_config(request.config_path, request.urdf, request.gravity, request.tau_max)
     settings = resolve_settings(request.preset, overrides, request.config_path)
     # The case count is checked against the arm's case set before anything is created.
-    _cases(build(cfg), request.n_cases)
+    from ..fuzzy import TreeShape
+
+    system = build(cfg)
+    _cases(system, request.n_cases)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     path = Path(request.out_dir) if request.out_dir else Path("runs") / f"train-{stamp}"
     return create_run(
         output_dir(path, "--out"),
         settings=settings,
         config=cfg,
+        shape=TreeShape(n_joints=system.n),
         n_cases=request.n_cases,
         baseline_generations=request.baseline_generations,
     )
@@ -231,7 +235,7 @@ def _resume_run(request: TrainRequest) -> Any:
 def _cases(system: Any, n_cases: int | None) -> list[Any]:
     from ..scenarios import training_cases
 
-    cases = training_cases(system.cfg.cases)
+    cases = training_cases(system.cfg.cases, n_joints=system.n)
     if n_cases is not None:
         if not 1 <= n_cases <= len(cases):
             raise ConfigError(f"--cases must be between 1 and {len(cases)}, got {n_cases}")
