@@ -188,3 +188,26 @@ def test_shipped_baseline_recomputes_exactly(system) -> None:
     fresh = compute_baseline(system, cache=False)
     np.testing.assert_array_equal(fresh.log10_q, shipped.log10_q)
     np.testing.assert_array_equal(fresh.cost, shipped.cost)
+
+
+def test_reduced_budget_reproduction_is_no_better_than_the_shipped_table(system, engine) -> None:
+    """The algorithm, all five stages at a small budget, from scratch, on all 88 cases.
+
+    The full recomputation is minutes (the ``slow`` test above); this one runs by
+    default. It cannot give the shipped table bit for bit, but it must never beat it:
+    a reduced search that finds a lower J than the shipped J* on some case means the
+    shipped table is not what the algorithm computes (stale, or from another
+    version). And it must land near it (pooling shares optima across cases), which
+    catches a table of the right key but from a broken algorithm.
+    """
+    shipped = bl.shipped_baseline()
+    assert shipped is not None
+    cases = training_cases()
+    small = BaselineSettings(
+        grid=3, starts=2, popsize=8, generations=12, rounds=1, polish_generations=6
+    )
+    z, _ = bl.optimise(system, cases, small, engine, None)
+    got = evaluate_static(engine, cases, z).cost
+    assert np.all(got >= shipped.cost * (1 - 1e-12)), np.flatnonzero(got < shipped.cost)
+    rel = got / shipped.cost - 1
+    assert float(np.median(rel)) < 0.05, float(np.median(rel))

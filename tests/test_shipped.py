@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
@@ -23,7 +24,9 @@ def test_shipped_controller_scores_its_summary(system) -> None:
     base = compute_baseline(system, cases)  # the shipped table, by key
     assert base.key == shipped["baseline_key"]
     ratios = Evaluator(system, ctrl.shape, cases, base).ratios(ctrl.genes)[0]
-    assert float(ratios.mean()) == shipped["score"]
+    # The summary is rounded through JSON; agreement to 1e-12 relative is the claim here
+    # (bit-identity of the engine's numbers is tests/test_golden.py's).
+    assert float(ratios.mean()) == pytest.approx(shipped["score"], rel=1e-12, abs=0)
     assert int(np.sum(ratios < 1)) == shipped["cases_below_one"]
     # Better than per-case optimal static LQR on average, and it settles every case
     # (an unsettled run costs at least t_max).

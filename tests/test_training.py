@@ -177,7 +177,7 @@ def test_default_preset_is_the_default() -> None:
     paper = resolve_settings("paper", {}, None)
     assert (paper.pop_size, paper.islands, paper.generations) == (112, 4, 1500)
     assert resolve_settings("paper", {"generations": 10}, None).generations == 10
-    assert np.isfinite(PRESETS["quick"]["generations"])
+    assert resolve_settings("quick", {"symmetry": "none"}, None).symmetry == "none"
 
 
 def test_local_search_finds_a_separable_optimum() -> None:
