@@ -10,6 +10,7 @@ the job is OK when every enforced check holds.
 from __future__ import annotations
 
 import hashlib
+import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -276,7 +277,9 @@ def verify_job(
     rnd = falsify.random_search(problem, progress)
     cm = falsify.cma_search(problem, progress)
     for res in (rnd, cm):
-        res.case["controller"] = str(Path(controller_path).resolve())
+        # Relative to the case file's folder: a certificate folder that is shipped or
+        # moved together with its controller replays, and holds no machine path.
+        res.case["controller"] = os.path.relpath(Path(controller_path).resolve(), out.resolve())
         falsify.save_case(res.case, out / f"worst_{res.method}.json", certificate.atomic_write)
     failed = rnd.case["failed"] or cm.case["failed"]
     worst_case = cm.case if cm.best_value >= rnd.best_value else rnd.case

@@ -302,6 +302,8 @@ def replay_case(
         controller = case.get("controller")
         if controller is None:
             raise ArtifactError(f"case file '{p}' names no controller; pass one")
+        # A relative path is relative to the case file's folder.
+        controller = p.parent / controller
     ctrl = controller if isinstance(controller, TrainedController) else load_controller(controller)
     digest = hashlib.sha256(np.asarray(ctrl.genes).tobytes()).hexdigest()
     if digest != case["chromosome_sha256"]:
