@@ -218,6 +218,7 @@ class Engine:
             _DOUBLE_P,
             _DOUBLE_P,
             _DOUBLE_P,
+            _DOUBLE_P,
             ctypes.c_long,
             _DOUBLE_P,
             _DOUBLE_P,
@@ -248,6 +249,18 @@ class Engine:
             raise ValueError(f"{name} must have shape ({n}, {width}), got {a.shape}")
         return a
 
+    def _check_noise(self, noise: np.ndarray | None, n: int) -> np.ndarray | None:
+        """Measurement noise as the C loop reads it: ``(n, max_run, nx)``, or ``None``."""
+        if noise is None:
+            return None
+        a = np.ascontiguousarray(noise, dtype=np.float64)
+        if a.shape != (n, self.max_run, self.nx):
+            raise ValueError(
+                f"noise must have shape ({n}, {self.max_run}, {self.nx}) (runs, the most "
+                f"steps a run can take, states), got {a.shape}"
+            )
+        return a
+
     def run_chunk(
         self,
         x0: np.ndarray,
@@ -255,13 +268,19 @@ class Engine:
         ctrl: np.ndarray,
         plant: np.ndarray,
         n_traj: int = 0,
+        noise: np.ndarray | None = None,
     ) -> BatchResult:
-        """Run one batch in the calling thread (releases the GIL while in C)."""
+        """Run one batch in the calling thread (releases the GIL while in C).
+
+        ``noise`` (optional, ``(n_runs, max_run, nx)``) is added to the state the law
+        measures at each step; the stop rule judges the true state.
+        """
         n = int(np.atleast_2d(x0).shape[0])
         x0a = self._check("x0", x0, self.nx, n)
         xsa = self._check("xstar", xstar, self.nx, n)
         ca_ = self._check("ctrl", ctrl, self.nctrl, n)
         pa = self._check("plant", plant, self.nplant, n)
+        na = self._check_noise(noise, n)
         ncol = self._ncol
         out = np.zeros((n, ncol))
         ms = self.max_run
@@ -277,6 +296,7 @@ class Engine:
             p(xsa),
             p(ca_),
             p(pa),
+            p(na) if na is not None else None,
             p(out),
             nt,
             p(tx),
@@ -310,11 +330,14 @@ class Engine:
         n_traj: int = 0,
         chunk: int = 2048,
         map: Callable[..., Iterable[BatchResult]] | None = None,
+        noise: np.ndarray | None = None,
     ) -> BatchResult:
         """Run a batch, split in chunks over threads (or over an injected ``map``).
 
         Arrays are ``(n_runs, width)``; a 1-D array is broadcast to every run. Results
         do not depend on the number of threads or chunks: runs are independent.
+        ``noise``, optional ``(n_runs, max_run, nx)``: measurement noise added to the
+        state the law sees at each step (docs/conventions.md §9); ``None``, none.
         """
         n = int(np.atleast_2d(x0).shape[0])
         arrays = [
@@ -323,6 +346,7 @@ class Engine:
             self._check("ctrl", ctrl, self.nctrl, n),
             self._check("plant", plant, self.nplant, n),
         ]
+        na = self._check_noise(noise, n)
         bounds = [*range(0, n, chunk), n]
         pieces: list[Piece] = [
             (
@@ -331,6 +355,7 @@ class Engine:
                 arrays[2][lo:hi],
                 arrays[3][lo:hi],
                 n_traj if lo == 0 else 0,
+                na[lo:hi] if na is not None else None,
             )
             for lo, hi in itertools.pairwise(bounds)
         ]
@@ -342,7 +367,7 @@ class Engine:
             return concat(pool.map(lambda piece: self.run_chunk(*piece), pieces))
 
 
-Piece = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]
+Piece = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, np.ndarray | None]
 
 
 def _run_piece(engine: Engine, piece: Piece) -> BatchResult:

@@ -515,6 +515,7 @@ class ClosedLoop:
         plant: np.ndarray | None = None,
         *,
         keep_trajectory: bool = True,
+        noise: np.ndarray | None = None,
     ) -> RolloutResult:
         """Run one case in Python (CasADi's VM): the reference the engine reproduces.
 
@@ -528,6 +529,10 @@ class ClosedLoop:
             Plant scale factors (default nominal).
         keep_trajectory : bool
             Keep states, applied torques and ``aux`` per step.
+        noise : ndarray, shape (max_run, 2n), optional
+            Measurement noise: the law sees ``x_k + noise[k]`` at step ``k``, the stop
+            rule the true ``x_k`` (docs/conventions.md §9). ``max_run`` is
+            ``settings.max_run``; ``None`` (the default) measures the true state.
 
         Returns
         -------
@@ -538,6 +543,7 @@ class ClosedLoop:
         c = np.asarray(ctrl, dtype=float).ravel()
         p = self.system.dyn.nominal_params if plant is None else np.asarray(plant, float)
         mem = np.zeros(self.n_mem)
+        nz = self._noise(noise)
         settler, line = self.settler(xs), self.delay_line()
         states, taus, auxs = [x.copy()], [], []
         cold_solves = 0
@@ -545,7 +551,9 @@ class ClosedLoop:
             status = settler.observe(x)
             if status is not None:
                 break
-            tau, mem, ok, aux, cold = self.control(settler.k, x, xs, c, p, mem)
+            k = settler.k
+            measured = x if nz is None else x + nz[k]
+            tau, mem, ok, aux, cold = self.control(k, measured, xs, c, p, mem)
             cold_solves += cold
             if not ok:
                 status = Status.CARE_FAILED
@@ -570,6 +578,16 @@ class ClosedLoop:
             cost_smooth=out.cost_smooth,
             cold_solves=cold_solves,
         )
+
+    def _noise(self, noise: np.ndarray | None) -> np.ndarray | None:
+        """Check one run's measurement noise: ``(max_run, nx)`` or ``None``."""
+        if noise is None:
+            return None
+        nz = np.asarray(noise, dtype=float)
+        want = (self.settings.max_run, self.nx)
+        if nz.shape != want:
+            raise ValueError(f"noise of one run must have shape {want}, got {nz.shape}")
+        return nz
 
     def engine(self, threads: int | None = None) -> Engine:
         """The compiled batch engine of this loop (built once per thread count)."""

@@ -1,7 +1,9 @@
-"""The training cases (SPEC §3) and plant-parameter draws for robustness (SPEC §7)."""
+"""The training cases (SPEC §3), plant-parameter draws for robustness (SPEC §7) and
+measurement noise (docs/conventions.md §9)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,3 +66,31 @@ def parameter_draws(n_draws: int, spread: float, seed: int, n_joints: int = 2) -
     """
     rng = np.random.default_rng(seed)
     return rng.uniform(1.0 - spread, 1.0 + spread, size=(n_draws, 2 * n_joints))
+
+
+def measurement_noise(
+    seed: int,
+    case_index: int,
+    draws: Sequence[int] | np.ndarray,
+    n_steps: int,
+    sigma: Sequence[float],
+    n_joints: int = 2,
+) -> np.ndarray:
+    """Zero-mean Gaussian measurement noise, ``(len(draws), n_steps, 2 n_joints)``.
+
+    ``sigma = (σ_angle, σ_rate)`` in rad and rad/s, the standard deviations added to
+    every joint's angle and rate. Each draw's noise comes from a generator seeded with
+    ``(seed, case_index, draw)``, so it depends neither on chunking nor on the
+    controller: both controllers of a study measure the same noise on the same plant
+    draw. Steps are filled in order, so the first ``k`` steps do not depend on
+    ``n_steps`` either (a longer horizon only appends).
+    """
+    if len(sigma) != 2:
+        raise ValueError(f"sigma must be (angle, rate), got {tuple(sigma)}")
+    scale = np.repeat(np.asarray(sigma, dtype=float), n_joints)
+    nx = 2 * n_joints
+    out = np.empty((len(draws), n_steps, nx))
+    for i, draw in enumerate(draws):
+        rng = np.random.default_rng([seed, case_index, int(draw)])
+        out[i] = rng.standard_normal((n_steps, nx)) * scale
+    return out

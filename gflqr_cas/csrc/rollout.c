@@ -16,7 +16,9 @@
  * earlier (tau0 before that). A sample within tol of the target opens a window, one
  * outside closes it; the run settles when a window's entry sample (at most max_steps)
  * is followed by `hold` more samples in the band (hold == 0: the first sample in the
- * band), with Ts at the entry and the cost over the steps before it. No global state:
+ * band), with Ts at the entry and the cost over the steps before it. With a noise array
+ * (n_runs x max_run x nx; NULL for none) the law sees the measurement x + noise[k] at
+ * step k while the stop rule judges the true state x. No global state:
  * every call works on its own buffers, so concurrent calls from threads are independent.
  */
 #include <math.h>
@@ -67,8 +69,8 @@ int gf_columns(void) {
 static casadi_int gf_max(casadi_int a, casadi_int b) { return a > b ? a : b; }
 
 int gf_rollouts(const gf_settings *s, long n_runs, const double *x0, const double *xstar,
-                const double *ctrl, const double *plant, double *out, long n_traj,
-                double *traj_x, double *traj_tau, double *traj_aux) {
+                const double *ctrl, const double *plant, const double *noise, double *out,
+                long n_traj, double *traj_x, double *traj_tau, double *traj_aux) {
   casadi_int sz[6];
   gf_sizes(sz);
   const casadi_int nx = sz[0], nu = sz[1], nctrl = sz[2], nplant = sz[3], nmem = sz[4],
@@ -87,20 +89,22 @@ int gf_rollouts(const gf_settings *s, long n_runs, const double *x0, const doubl
   casadi_int *iw = malloc(sizeof(casadi_int) * (size_t)(niw + 1));
   casadi_real *w = malloc(sizeof(casadi_real) * (size_t)(nw + 1));
   /* x, x_next, mem, mem_next, tau, aux, 3 running sums, 3 sums at the window entry,
-   * the delay line */
+   * the delay line, the measured state */
   casadi_real *buf = malloc(sizeof(casadi_real) *
-                            (size_t)(2 * nx + 2 * nmem + (7 + delay) * nu + naux + 1));
+                            (size_t)(3 * nx + 2 * nmem + (7 + delay) * nu + naux + 1));
   if (!arg || !res || !iw || !w || !buf) {
     free(arg); free(res); free(iw); free(w); free(buf);
     return GF_NO_MEMORY;
   }
   casadi_real *x = buf, *xn = x + nx, *mem = xn + nx, *memn = mem + nmem, *tau = memn + nmem,
               *aux = tau + nu, *iac = aux + naux, *s1 = iac + nu, *s2 = s1 + nu,
-              *e_iac = s2 + nu, *e_s1 = e_iac + nu, *e_s2 = e_s1 + nu, *ring = e_s2 + nu;
+              *e_iac = s2 + nu, *e_s1 = e_iac + nu, *e_s2 = e_s1 + nu, *ring = e_s2 + nu,
+              *xm = ring + delay * nu;
   casadi_real ok = 0.0;
 
   for (long r = 0; r < n_runs; ++r) {
     const double *xs = xstar + r * nx, *pr = plant + r * nplant;
+    const double *nz = noise ? noise + r * max_run * nx : NULL;
     double *row = out + r * ncol;
     memcpy(x, x0 + r * nx, sizeof(double) * (size_t)nx);
     memset(mem, 0, sizeof(double) * (size_t)nmem);
@@ -138,8 +142,14 @@ int gf_rollouts(const gf_settings *s, long n_runs, const double *x0, const doubl
       }
       err_last = err;
       if (entry < 0 && k >= s->max_steps) break;
-      /* The law, warm then cold (loop.ClosedLoop.control). */
-      arg[0] = x; arg[1] = xs; arg[2] = ctrl + r * nctrl; arg[3] = pr; arg[4] = mem;
+      /* The law, warm then cold (loop.ClosedLoop.control), on the measured state. */
+      if (nz) {
+        for (casadi_int i = 0; i < nx; ++i) xm[i] = x[i] + nz[k * nx + i];
+        arg[0] = xm;
+      } else {
+        arg[0] = x;
+      }
+      arg[1] = xs; arg[2] = ctrl + r * nctrl; arg[3] = pr; arg[4] = mem;
       res[0] = tau; res[1] = memn; res[2] = &ok; res[3] = aux;
       if (k > 0) cl_rest(arg, res, iw, w, 0);
       if (k == 0 || ok == 0.0) {
