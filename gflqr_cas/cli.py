@@ -37,6 +37,29 @@ def _opt_floats(text: str | None, n: int, what: str) -> list[float] | None:
     return _floats(text, n, what) if text else None
 
 
+def _ints(text: str | None, what: str) -> tuple[int, ...] | None:
+    """Comma-separated integers (``0,1``), or a usage error naming ``what``."""
+    if text is None:
+        return None
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise click.BadParameter(
+            f"{what} must be comma-separated integers, got '{text}'"
+        ) from None
+
+
+_settling_option = click.option(
+    "--settling",
+    type=click.Choice(["first", "hold"]),
+    help="Settling rule: the paper's first touch of the band, or hold (stay in it for "
+    "--hold-time) [the [sim] table's: first].",
+)
+_hold_option = click.option(
+    "--hold-time", type=float, help="Seconds a run must stay in the band under hold [2.0]."
+)
+
+
 def _path(text: str | None) -> Path | None:
     return Path(text) if text else None
 
@@ -139,6 +162,13 @@ def simulate(
 @click.option("--seed", type=int, help="Optimiser seed [1].")
 @click.option("--csv", "csv_path", type=click.Path(), help="Write the table as CSV here.")
 @click.option("--no-cache", is_flag=True, help="Recompute even if a cached baseline exists.")
+@click.option(
+    "--delay-steps",
+    type=int,
+    help="Samples of computation delay of the torque (docs/conventions.md §9) [0].",
+)
+@_settling_option
+@_hold_option
 @model_options
 def baseline(no_pool: bool, no_cache: bool, **kw: Any) -> int:
     """Per-case optimal static LQR for the training cases (cached on disk).
@@ -191,13 +221,27 @@ def baseline(no_pool: bool, no_cache: bool, **kw: Any) -> int:
     default=None,
     help="CMA-ES generations of the per-case LQR baseline (default: the baseline's own).",
 )
+@click.option(
+    "--delay-steps",
+    "delay_text",
+    help="Samples of torque delay to train for; several (0,1) train one controller for "
+    "all, each against its own baseline [0].",
+)
+@_settling_option
+@_hold_option
 @model_options
-def train(out_dir: str | None, resume_dir: str | None, **kw: Any) -> int:
+def train(out_dir: str | None, resume_dir: str | None, delay_text: str | None, **kw: Any) -> int:
     """Train a GF-LQR tree with the island GA against per-case optimal LQR."""
     from .jobs.train import TrainRequest
     from .jobs.train import train as job
 
-    request = TrainRequest(out_dir=_path(out_dir), resume_dir=_path(resume_dir), **_model(kw), **kw)
+    request = TrainRequest(
+        out_dir=_path(out_dir),
+        resume_dir=_path(resume_dir),
+        delay_steps=_ints(delay_text, "--delay-steps"),
+        **_model(kw),
+        **kw,
+    )
     result = job(request, echo=_echo, bars=_bars())
     return 130 if result.interrupted else 0
 
@@ -265,12 +309,44 @@ def plot(controller: str, out_dir: str, run_dir: str | None, rob_dir: str | None
 @click.option("--out", "out_dir", help="Study directory (default runs/robustness-<time>).")
 @click.option("--resume", "resume_dir", help="Continue the study in this directory.")
 @click.option("--dask", "dask_address", help="Evaluate on a Dask cluster at this address.")
-def robustness(controller: str, out_dir: str | None, resume_dir: str | None, **kw: Any) -> int:
+@click.option(
+    "--delay-steps",
+    type=int,
+    help="Samples of computation delay of the torque [the controller's: 0].",
+)
+@click.option(
+    "--noise",
+    "noise_text",
+    help="Measurement noise: standard deviations SIGMA_ANGLE,SIGMA_RATE in rad and rad/s "
+    "of zero-mean Gaussian noise on the state the controllers measure [none].",
+)
+@_settling_option
+@click.option(
+    "--deployment",
+    is_flag=True,
+    help="Run four studies into --out (paper conditions, one-sample delay, noise, hold "
+    "rule) and write one table (deployment.json, deployment.txt).",
+)
+def robustness(
+    controller: str,
+    out_dir: str | None,
+    resume_dir: str | None,
+    noise_text: str | None,
+    deployment: bool,
+    **kw: Any,
+) -> int:
     """Monte Carlo robustness study: GF-LQR against optimal static LQR on the same plants."""
-    from .jobs.robustness import StudyRequest
+    from .jobs.robustness import StudyRequest, deployment_study
     from .jobs.robustness import robustness as job
 
-    request = StudyRequest(out_dir=_path(out_dir), resume_dir=_path(resume_dir), **kw)
+    noise = _floats(noise_text, 2, "--noise") if noise_text else None
+    request = StudyRequest(
+        out_dir=_path(out_dir), resume_dir=_path(resume_dir), noise=noise, **kw
+    )
+    if deployment:
+        table = deployment_study(controller, request, echo=_echo, bars=_bars())
+        click.echo(table.text)
+        return 0
     result = job(controller, request, echo=_echo, bars=_bars())
     stats = result.statistics
     click.echo(result.text)
@@ -287,11 +363,23 @@ def robustness(controller: str, out_dir: str | None, resume_dir: str | None, **k
 @click.option(
     "-o", "--out", "out_dir", type=click.Path(), help="Output directory (default RUN_DIR/report)."
 )
-def report(run_dir: str, rob_dir: str | None, ctrl_path: str | None, out_dir: str | None) -> int:
+@click.option(
+    "--deployment",
+    "dep_dir",
+    type=click.Path(),
+    help="Deployment studies directory (robustness --deployment): adds their table.",
+)
+def report(
+    run_dir: str,
+    rob_dir: str | None,
+    ctrl_path: str | None,
+    out_dir: str | None,
+    dep_dir: str | None,
+) -> int:
     """One Markdown and one self-contained HTML report of a run."""
     from .jobs.report import report as job
 
-    md, page = job(run_dir, out_dir, rob_dir, ctrl_path)
+    md, page = job(run_dir, out_dir, rob_dir, ctrl_path, deployment_dir=dep_dir)
     click.echo(f"markdown = {md}")
     click.echo(f"html = {page}")
     return 0

@@ -201,6 +201,7 @@ class Engine:
             self.tau_max.ctypes.data_as(_DOUBLE_P),
             self._tau0.ctypes.data_as(_DOUBLE_P),
         )
+
     @property
     def _ncol(self) -> int:
         """Result columns: status, steps, Ts, J, IACs, torque variances, cold solves, J smooth."""

@@ -21,7 +21,7 @@ import numpy as np
 from .engine import Engine
 from .loop import BatchResult, Status
 from .paper import PAPER_SUCCESS
-from .scenarios import Case
+from .scenarios import Case, measurement_noise
 
 CONTROLLERS = ("gflqr", "lqr")
 
@@ -57,12 +57,19 @@ def draws_for_case(case_index: int, n_draws: int, spread: float, seed: int) -> n
 
 @dataclass(frozen=True)
 class StudySettings:
-    """Size and seed of a study."""
+    """Size and seed of a study, and its deployment conditions (docs/conventions.md §9).
+
+    ``delay_steps`` and ``settling`` left ``None`` keep the controller's own; ``noise``
+    ``(σ_angle, σ_rate)`` (rad, rad/s) adds measurement noise, ``None`` none.
+    """
 
     draws_per_case: int = 200
     spread: float = 0.10
     seed: int = 0
     chunk_draws: int = 2000  # draws per case per chunk file
+    delay_steps: int | None = None
+    settling: str | None = None
+    noise: tuple[float, float] | None = None
 
 
 def _rows(
@@ -120,6 +127,12 @@ def run_study(
                 cols: list[dict[str, np.ndarray]] = []
                 for ctrl_id, (eng, params) in enumerate((gflqr, lqr)):
                     ctrl = params if params.ndim == 1 else params[case.index]
+                    # Seeded by (seed, case, draw): both controllers measure the same noise.
+                    noise = None
+                    if settings.noise:
+                        noise = measurement_noise(
+                            settings.seed, case.index, range(lo, hi), eng.max_run, settings.noise
+                        )
                     res = eng.run(
                         np.tile(case.x0, (k, 1)),
                         np.tile(case.xstar, (k, 1)),
@@ -128,6 +141,7 @@ def run_study(
                         map=map,
                         # chunks small enough to keep every core busy on one case's draws
                         chunk=max(64, -(-k // (2 * eng.threads))),
+                        noise=noise,
                     )
                     cols.append(_rows(case, lo, draws, ctrl_id, res))
                 merged = {c: np.concatenate([part[c] for part in cols]) for c in COLUMNS}
@@ -202,7 +216,8 @@ def statistics(table: dict[str, np.ndarray]) -> dict[str, Any]:
 
 def format_statistics(stats: dict[str, Any]) -> str:
     """The statistics as a plain-text table, with the paper's success rates beside ours."""
-    lines = ["success rate (all runs):"]
+    lines = [f"conditions: {stats['conditions']}"] if "conditions" in stats else []
+    lines.append("success rate (all runs):")
     for name in CONTROLLERS:
         ours, paper = 100 * stats["success"][name], 100 * PAPER_SUCCESS[name]
         lines.append(f"  {name:<6} {ours:7.2f} %   (paper: {paper:.1f} %)")

@@ -119,46 +119,74 @@ class GAState:
 
 
 class Evaluator:
-    """Scores chromosomes: mean over cases of ``J / J_LQR*`` on the compiled engine."""
+    """Scores chromosomes: mean over cases of ``J / J_LQR*`` on the compiled engine.
+
+    With ``conditions``, a list of ``(loop, baseline)`` pairs (a
+    :class:`~gflqr_cas.loop.ClosedLoop` or its engine, and the baseline optimised under
+    the same run settings, e.g. one per ``delay_steps``), every chromosome runs the
+    cases under each condition against that condition's own ``J_LQR*``; the score is
+    the mean over conditions of their mean ratios (docs/conventions.md §9), which is
+    the mean of all ratios, as every condition has the same cases. Without them the
+    one condition is ``(engine or the system's GF-LQR loop, baseline)``.
+    """
 
     def __init__(
         self,
         system: System,
         shape: TreeShape,
         cases: list[Case],
-        baseline: Baseline,
+        baseline: Baseline | None,
         *,
         engine: Engine | None = None,
         map: Map | None = None,
         chunk: int = 1024,
+        conditions: Sequence[tuple[ClosedLoop | Engine, Baseline]] | None = None,
     ) -> None:
         self.shape = shape
-        self.engine = engine or ClosedLoop.gflqr(system, shape).engine()
+        if conditions is None:
+            if baseline is None:
+                raise ValueError("an Evaluator needs a baseline or conditions")
+            conditions = [(engine or ClosedLoop.gflqr(system, shape).engine(), baseline)]
         self.x0, self.xs = case_arrays(cases)
-        self.ref = np.asarray(baseline.cost, dtype=float)
-        if self.ref.shape != (len(cases),):
-            raise ValueError("the baseline does not match the cases")
+        self.conditions: list[tuple[Engine, np.ndarray]] = []
+        for loop, table in conditions:
+            ref = np.asarray(table.cost, dtype=float)
+            if ref.shape != (len(cases),):
+                raise ValueError("the baseline does not match the cases")
+            eng = loop.engine() if isinstance(loop, ClosedLoop) else loop
+            self.conditions.append((eng, ref))
+        self.engine, self.ref = self.conditions[0]
         self.map = map
         self.chunk = chunk
 
-    def ratios(self, genes: np.ndarray) -> np.ndarray:
-        """``J / J_LQR*`` per (chromosome, case)."""
+    def condition_ratios(self, genes: np.ndarray) -> list[np.ndarray]:
+        """``J / J_LQR*`` per (chromosome, case), one array per condition."""
         g = np.atleast_2d(genes)
         vecs = np.array([decode(self.shape, row).to_vector() for row in g])
         n_ind, n_cases = len(g), len(self.x0)
-        res = self.engine.run(
-            np.tile(self.x0, (n_ind, 1)),
-            np.tile(self.xs, (n_ind, 1)),
-            np.repeat(vecs, n_cases, axis=0),
-            np.ones(self.engine.nplant),
-            chunk=self.chunk,
-            map=self.map,
-        )
-        return res.cost.reshape(n_ind, n_cases) / self.ref
+        out = []
+        for engine, ref in self.conditions:
+            res = engine.run(
+                np.tile(self.x0, (n_ind, 1)),
+                np.tile(self.xs, (n_ind, 1)),
+                np.repeat(vecs, n_cases, axis=0),
+                np.ones(engine.nplant),
+                chunk=self.chunk,
+                map=self.map,
+            )
+            out.append(res.cost.reshape(n_ind, n_cases) / ref)
+        return out
+
+    def ratios(self, genes: np.ndarray) -> np.ndarray:
+        """``J / J_LQR*`` per (chromosome, case), the conditions side by side."""
+        return np.concatenate(self.condition_ratios(genes), axis=1)
 
     def __call__(self, genes: np.ndarray) -> np.ndarray:
         """Scores (lower is better) of a batch of chromosomes."""
-        return self.ratios(genes).mean(axis=1)
+        parts = self.condition_ratios(genes)
+        if len(parts) == 1:
+            return parts[0].mean(axis=1)
+        return np.mean(np.stack([p.mean(axis=1) for p in parts]), axis=0)
 
 
 def _diversity(genes: np.ndarray) -> float:
@@ -560,17 +588,20 @@ def run_training(
     map: Map | None = None,
     progress: Callable[[GAState, GASettings], None] | None = None,
     on_generation: Callable[[GAState], None] | None = None,
+    conditions: Sequence[tuple[ClosedLoop | Engine, Baseline]] | None = None,
 ) -> TrainOutcome:
     """Train, checkpointing after every generation; Ctrl-C/SIGTERM stop cleanly.
 
     With ``resume`` the run continues from ``run_dir``'s checkpoint (to
     ``settings.generations`` in total) and goes on exactly as if never stopped.
+    ``conditions`` (see :class:`Evaluator`) scores under several run settings at once;
+    ``baseline`` then seeds the start.
     """
     import signal
     import time
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    evaluator = Evaluator(system, shape, cases, baseline, map=map)
+    evaluator = Evaluator(system, shape, cases, baseline, map=map, conditions=conditions)
     seeds = seed_chromosomes(shape, baseline, count=min(settings.islands, 4))
     ga = GeneticAlgorithm(shape, settings, evaluator, seeds=seeds)
     t0 = time.monotonic()

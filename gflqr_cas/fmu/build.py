@@ -452,7 +452,8 @@ def export_fmu(
     # A trained controller's own settings say what it was trained for; step Functions
     # are exported for the system's settings.
     sim = controller.config.sim if not isinstance(controller, StepFunctions) else system.cfg.sim
-    deployment = deployment_settings(sim)
+    trained = getattr(controller, "training", {}).get("delay_steps")
+    deployment = deployment_settings(sim, trained)
     spec = _Spec(
         kind="controller",
         version=version,

@@ -408,21 +408,29 @@ def render_model_description(
     )
 
 
-def deployment_settings(sim: SimConfig) -> dict[str, str]:
+def deployment_settings(
+    sim: SimConfig, delays: Sequence[int] | None = None
+) -> dict[str, str]:
     """What a master must know to run a controller FMU as trained (``docs/conventions.md §9``).
 
     The settling rule and the delay come from the controller's settings (``[sim]``
     ``settling``, ``delay_steps``); settings written before those keys existed mean the
     paper's: first touch, no delay. A law trained without delay expects the sequential
     order (controller, then plant, over the same interval); one trained with a one-sample
-    delay is what a parallel (Jacobi) master gives it.
+    delay is what a parallel (Jacobi) master gives it. ``delays``, the controller file's
+    ``training.delay_steps``, is the range a controller was trained for at once (e.g.
+    ``[0, 1]``: either order); ``delaySteps`` then lists them, comma-separated.
     """
     settling = str(getattr(sim, "settling", "first"))
     delay = int(getattr(sim, "delay_steps", 0))
-    order = "sequential" if delay == 0 else "parallel"
+    trained = sorted({int(d) for d in delays}) if delays else [delay]
+    if len(trained) > 1:
+        order = "sequential or parallel" if 0 in trained and 1 in trained else "parallel"
+    else:
+        order = "sequential" if trained[0] == 0 else "parallel"
     return {
         "settling": settling,
-        "delaySteps": str(delay),
+        "delaySteps": ",".join(map(str, trained)),
         "masterOrder": order,
         "stepSize": num(sim.dt),
     }
@@ -433,7 +441,17 @@ def deployment_text(deployment: dict[str, str]) -> str:
     rule = {"first": "first touch of the band", "hold": "entering the band for good"}.get(
         deployment["settling"], deployment["settling"]
     )
-    delay = int(deployment["delaySteps"])
+    delays = [int(d) for d in deployment["delaySteps"].split(",")]
+    delay = delays[0]
+    rule_text = f"settling = {deployment['settling']} ({rule})"
+    if len(delays) > 1:
+        either = (
+            "either order works: sequential (controller, then plant) or parallel (Jacobi)"
+            if 0 in delays and 1 in delays
+            else "a parallel (Jacobi) master gives a one-sample delay"
+        )
+        listed = ", ".join(map(str, delays))
+        return f"Trained for {rule_text}, delays {listed} samples at once: {either}."
     if delay == 0:
         how = (
             "co-simulate it sequentially: at each communication point set the measured state, "
@@ -444,7 +462,6 @@ def deployment_text(deployment: dict[str, str]) -> str:
             f"it was trained for a {delay}-sample delay of the torque, which a parallel (Jacobi) "
             "master gives: both FMUs step from the same sampled outputs"
         )
-    rule_text = f"settling = {deployment['settling']} ({rule})"
     return f"Trained for {rule_text}, delay {delay} samples: {how}."
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,41 @@ BASELINE_COLUMNS = (
     Column("J", float, ".6g"),
     Column("success", bool),
 )
+
+
+def sim_from_flags(
+    sim: Any,
+    delay_steps: int | None = None,
+    settling: str | None = None,
+    hold_time: float | None = None,
+) -> Any:
+    """``sim`` (the ``[sim]`` table of --config) with the deployment flags given over it.
+
+    Raises
+    ------
+    ConfigError
+        Naming the flag whose value no run can use.
+    """
+    from ..config import SETTLING_RULES, validate_sim
+
+    changes: dict[str, Any] = {}
+    if delay_steps is not None:
+        if isinstance(delay_steps, bool) or not isinstance(delay_steps, int) or delay_steps < 0:
+            raise ConfigError(f"--delay-steps must be an integer >= 0, got {delay_steps!r}")
+        changes["delay_steps"] = delay_steps
+    if settling is not None:
+        if settling not in SETTLING_RULES:
+            raise ConfigError(
+                f"--settling must be one of {', '.join(SETTLING_RULES)}, got {settling!r}"
+            )
+        changes["settling"] = settling
+    if hold_time is not None:
+        if not (math.isfinite(hold_time) and hold_time >= 0):
+            raise ConfigError(f"--hold-time must be a finite number >= 0 (s), got {hold_time}")
+        changes["hold_time"] = float(hold_time)
+    out = replace(sim, **changes)
+    validate_sim(out)
+    return out
 
 
 def baseline_rows(base: Any) -> list[dict[str, Any]]:
@@ -98,12 +134,18 @@ def baseline(
     urdf: str | None = None,
     gravity: FloatSeq | None = None,
     tau_max: FloatSeq | None = None,
+    delay_steps: int | None = None,
+    settling: str | None = None,
+    hold_time: float | None = None,
     bars: BarFactory = no_bars,
 ) -> BaselineOutcome:
     """Per-case optimal static LQR for the training cases (cached on disk).
 
     With no options this is exactly the baseline ``train`` uses (same cache entry).
-    Options left ``None`` keep :class:`~gflqr_cas.baseline.BaselineSettings`' defaults.
+    Options left ``None`` keep :class:`~gflqr_cas.baseline.BaselineSettings`' defaults;
+    ``delay_steps``, ``settling`` and ``hold_time`` set the run's deployment settings
+    over the ``[sim]`` table (docs/conventions.md §9): the table is optimised under
+    them and cached under its own key, which hashes every setting that is not a default.
     """
     from ..baseline import BaselineSettings
     from ..files import check_output_path
@@ -126,7 +168,9 @@ def baseline(
         )
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    system = build(model_config(config_path, urdf, gravity, tau_max))
+    cfg = model_config(config_path, urdf, gravity, tau_max)
+    cfg = replace(cfg, sim=sim_from_flags(cfg.sim, delay_steps, settling, hold_time))
+    system = build(cfg)
     cases = training_cases(system.cfg.cases)
     base = computed_baseline(system, cases, settings, cache=cache, bars=bars)
     if out is not None:

@@ -177,19 +177,78 @@ def _robustness_statistics(study: Path | None) -> tuple[dict[str, Any] | None, s
     return stats, text
 
 
+def deployment_section(folder: Path | None) -> list[str]:
+    """The deployment table of ``robustness --deployment`` studies, as Markdown lines."""
+    from .robustness import DEPLOYMENT_LABELS
+
+    if folder is None:
+        return []
+    path = folder / "deployment.json"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        rows = [
+            (DEPLOYMENT_LABELS.get(r["condition"], r["condition"]), r)
+            for r in data["rows"]
+        ]
+        head = (
+            f"{data['draws_per_case']:,} plant draws per case (±{100 * data['spread']:g} % "
+            f"masses and lengths, seed {data['seed']}) under each condition, both "
+            f"controllers on the same draws (`{data['controller']}`)."
+        )
+        lines = [
+            f"| {label} | {100 * r['gflqr']:.2f} % | {100 * r['lqr']:.2f} % | "
+            f"{r['conditions']} |"
+            for label, r in rows
+        ]
+    except (OSError, ValueError, KeyError, TypeError, RecursionError) as exc:
+        raise ArtifactError(f"--deployment: '{path}' is not a readable deployment table") from exc
+    return [
+        "## Deployment conditions",
+        "",
+        head,
+        "",
+        "| condition | GF-LQR success | optimal LQR success | settings |",
+        "|---|---|---|---|",
+        *lines,
+        "",
+    ]
+
+
+def _trained_for(sim: Any, training: dict[str, Any]) -> list[str]:
+    """A line on the run settings when they are not the paper's (docs/conventions.md §9)."""
+    delays = training.get("delay_steps") or [sim.delay_steps]
+    if list(delays) == [0] and sim.settling == "first":
+        return []
+    rule = sim.settling + (f" (hold_time {sim.hold_time:g} s)" if sim.settling == "hold" else "")
+    return [
+        f"Run settings: trained and evaluated with delay_steps {sim.delay_steps}"
+        + (f" (scored over delays {', '.join(map(str, delays))})" if len(delays) > 1 else "")
+        + f", settling = {rule}; the baseline is optimised under the same settings.",
+        "",
+    ]
+
+
 def report(
     run_dir: str | Path,
     out_dir: str | Path | None = None,
     robustness_dir: str | Path | None = None,
     controller_path: str | Path | None = None,
+    *,
+    deployment_dir: str | Path | None = None,
 ) -> tuple[Path, Path]:
     """``gflqr-cas report``: ``report.md``, ``report.html`` and ``per_case.csv``.
 
-    Returns the Markdown and HTML paths.
+    ``deployment_dir`` (``robustness --deployment``'s folder) adds the table of
+    success rates under the deployment conditions. Returns the Markdown and HTML paths.
     """
     from ..files import check_output_path
 
     run = input_dir(run_dir, "RUN_DIR")
+    deployment = (
+        input_dir(deployment_dir, "--deployment", "deployment.json", "a deployment study folder")
+        if deployment_dir is not None
+        else None
+    )
     study = check_study_dir(robustness_dir) if robustness_dir is not None else None
     ctrl_path = Path(controller_path) if controller_path else run / "best_controller.json"
     out = output_dir(out_dir if out_dir is not None else run / "report", "--out")
@@ -210,6 +269,7 @@ def report(
         + ", ".join(f"{k} {v}" for k, v in settings.items())
         + ").",
         "",
+        *_trained_for(system.cfg.sim, training),
         f"Reference: per-case optimal static LQR, mean J_LQR* = {base.cost.mean():.4f} "
         f"(baseline `{base.key}`, budget up to {base.settings.budget:,} runs per case).",
         "",
@@ -232,6 +292,7 @@ def report(
             md += _history_reference_note(run, base)
     if rob_text:
         md += ["## Robustness statistics", "", "```", rob_text.rstrip(), "```", ""]
+    md += deployment_section(deployment)
     md += ["## Per case", "", md_table(rows, _MD_KEYS), ""]
     text = "\n".join(md)
     write_table(csv_path, PER_CASE_COLUMNS, rows)

@@ -26,7 +26,7 @@ from ..errors import ConfigError
 from ..files import DirectoryLock, atomic_write_json
 from ..paper import PAPER_CASES_BELOW_ONE, PAPER_N_CASES, PAPER_SCORE
 from ..tables import Column, write_table
-from .baseline import computed_baseline, write_baseline_csv
+from .baseline import computed_baseline, sim_from_flags, write_baseline_csv
 from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
 from .presets import DEFAULT_PRESET, PRESETS
 from .progress import BarFactory, no_bars
@@ -36,6 +36,8 @@ __all__ = ["PRESETS", "RunDirectory", "TrainRequest", "TrainResult", "resolve_se
 Echo = Callable[[str], None]
 
 _TRAIN_KEYS = ("preset", "pop_size", "islands", "generations", "seed", "symmetry")
+#: Keys of the [train] table that are not GA settings.
+_CONDITION_KEYS = ("delay_steps",)
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,11 @@ class TrainRequest:
     urdf: str | None = None
     gravity: FloatSeq | None = None
     tau_max: FloatSeq | None = None
+    # Deployment settings over the [sim] table (docs/conventions.md §9); several
+    # delays train one controller for all of them.
+    delay_steps: tuple[int, ...] | None = None
+    settling: str | None = None
+    hold_time: float | None = None
 
     def check(self) -> None:
         """Refuse values no run can use, naming the option, before any work."""
@@ -103,10 +110,11 @@ def _train_table(config_path: str | None) -> dict[str, Any]:
     table = data.get("train", {})
     if not isinstance(table, dict):
         raise ConfigError("[train] must be a table")
+    known = (*_TRAIN_KEYS, *_CONDITION_KEYS)
     for key in table:
-        if key not in _TRAIN_KEYS:
+        if key not in known:
             raise ConfigError(
-                f"unknown setting '{key}' in [train]; known: {', '.join(sorted(_TRAIN_KEYS))}"
+                f"unknown setting '{key}' in [train]; known: {', '.join(sorted(known))}"
             )
     return table
 
@@ -131,12 +139,66 @@ def resolve_settings(
         # value it had then (the dataclass default), not the preset's.
         values = asdict(GASettings())
         values.update({k: previous[k] for k in values if k in previous})
-    values.update({k: v for k, v in table.items() if k != "preset"})
+    values.update({k: v for k, v in table.items() if k in _TRAIN_KEYS and k != "preset"})
     values.update({k: v for k, v in overrides.items() if v is not None})
     try:
         return GASettings(**values)
     except (TypeError, ValueError) as exc:
         raise ConfigError(str(exc)) from exc
+
+
+def _delays(value: Any, where: str) -> tuple[int, ...]:
+    """A list of distinct delays (samples, each >= 0), or a usage error naming ``where``."""
+    items = list(value) if isinstance(value, (list, tuple)) else [value]
+    if not items or any(isinstance(d, bool) or not isinstance(d, int) or d < 0 for d in items):
+        raise ConfigError(f"{where} must be integers >= 0, got {value!r}")
+    if len(set(items)) != len(items):
+        raise ConfigError(f"{where} lists a delay twice: {value!r}")
+    return tuple(items)
+
+
+def resolve_conditions(
+    request: TrainRequest, cfg: Any, previous: dict[str, Any] | None
+) -> tuple[Any, tuple[int, ...]]:
+    """The run's ``[sim]`` settings and the delays it trains for (the first is ``[sim]``'s).
+
+    Flags go over the ``[train] delay_steps`` list, which goes over ``[sim]
+    delay_steps``. A resumed run keeps its own; a flag or --config that says otherwise
+    is refused, naming the setting.
+    """
+    from ..config import config_from_dict
+
+    table = _train_table(request.config_path).get("delay_steps")
+    if previous is not None:
+        saved = previous.get("config", {}).get("sim", {})
+        base = config_from_dict({"sim": saved}).sim if isinstance(saved, dict) else cfg.sim
+        was = _delays(previous.get("delay_steps", [base.delay_steps]), "the run's delay_steps")
+        if request.config_path:
+            base = cfg.sim  # a --config given on resume must say what the run was
+    else:
+        base, was = cfg.sim, None
+    if request.delay_steps is not None:
+        delays = _delays(request.delay_steps, "--delay-steps")
+    elif table is not None:
+        delays = _delays(table, "[train] delay_steps")
+    elif request.config_path or was is None:
+        delays = (base.delay_steps,)
+    else:
+        delays = was
+    sim = sim_from_flags(base, delays[0], request.settling, request.hold_time)
+    if previous is not None:
+        old = config_from_dict({"sim": previous.get("config", {}).get("sim", {})}).sim
+        for key, now, then in (
+            ("delay_steps", list(delays), list(was or ())),
+            ("settling", sim.settling, old.settling),
+            ("hold_time", sim.hold_time, old.hold_time),
+            ("[sim]", asdict(replace(sim, delay_steps=0)), asdict(replace(old, delay_steps=0))),
+        ):
+            if now != then:
+                raise ConfigError(
+                    f"--resume continues the run as it was: its {key} is {then!r}, not {now!r}"
+                )
+    return sim, delays
 
 
 def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> dict[str, Any]:
@@ -262,11 +324,11 @@ class RunDirectory:
         """``config.json``: every setting of the run."""
         atomic_write_json(self.path / "config.json", record)
 
-    def saved_baseline(self, n_cases: int) -> Any:
+    def saved_baseline(self, n_cases: int, name: str = "baseline") -> Any:
         """The run's own baseline on resume (``None`` for a fresh run or none saved)."""
         from ..baseline import Baseline
 
-        saved = self.path / "baseline.json"
+        saved = self.path / f"{name}.json"
         if not (self.resume and saved.is_file()):
             return None
         try:
@@ -277,9 +339,9 @@ class RunDirectory:
             raise ConfigError(f"'{saved}' has {len(base.cost)} cases, the run {n_cases}")
         return base
 
-    def save_baseline(self, base: Any) -> None:
-        """``baseline.json``: the run's J_LQR*, reused on resume."""
-        atomic_write_json(self.path / "baseline.json", base.to_json())
+    def save_baseline(self, base: Any, name: str = "baseline") -> None:
+        """``baseline.json`` (or ``<name>.json``): the run's J_LQR*, reused on resume."""
+        atomic_write_json(self.path / f"{name}.json", base.to_json())
 
 
 # -- the steps ---------------------------------------------------------------------------
@@ -296,6 +358,15 @@ def _cases(system: Any, n_cases: int | None) -> list[Any]:
     return cases
 
 
+def baseline_name(delays: tuple[int, ...], delay: int) -> str:
+    """File stem of a condition's baseline in a run: ``baseline``, else ``baseline-delay<d>``.
+
+    The first delay of a run (its ``[sim] delay_steps``) has the plain name, so a run
+    for one delay has the files it always had.
+    """
+    return "baseline" if delay == delays[0] else f"baseline-delay{delay}"
+
+
 def _baseline(
     run: RunDirectory,
     system: Any,
@@ -303,15 +374,19 @@ def _baseline(
     baseline_generations: int | None,
     echo: Echo,
     bars: BarFactory,
+    name: str = "baseline",
 ) -> Any:
-    """The run's reference J_LQR*: its own on resume, else computed (or cached)."""
+    """The run's reference J_LQR*: its own on resume, else computed (or cached).
+
+    Optimised under ``system.cfg.sim`` (the condition's settings), saved as ``name``.
+    """
     from ..baseline import BaselineSettings
 
     # A run keeps its own baseline: resuming scores children against the same J_LQR*
     # as the checkpointed parents, even if the default baseline changed meanwhile.
-    base = run.saved_baseline(len(cases))
+    base = run.saved_baseline(len(cases), name)
     if base is not None:
-        echo(f"baseline: the run's own ({run.path / 'baseline.json'})")
+        echo(f"baseline: the run's own ({run.path / (name + '.json')})")
     else:
         settings = BaselineSettings()
         if baseline_generations is not None:
@@ -319,10 +394,12 @@ def _baseline(
         base = computed_baseline(
             system, cases, settings, bars=bars, desc="baseline: optimal LQR per case"
         )
-        run.save_baseline(base)
-    write_baseline_csv(base, run.path / "baseline.csv")
+        run.save_baseline(base, name)
+    write_baseline_csv(base, run.path / f"{name}.csv")
+    sim = system.cfg.sim
+    under = "" if name == "baseline" else f" (delay_steps = {sim.delay_steps})"
     echo(
-        f"baseline: mean optimal-LQR J = {base.cost.mean():.4f}, "
+        f"baseline{under}: mean optimal-LQR J = {base.cost.mean():.4f}, "
         f"settled {int(base.success.sum())}/{len(cases)}"
     )
     return base
@@ -344,7 +421,13 @@ def _ga_progress(bars: BarFactory) -> tuple[Callable[[Any, Any], None], Callable
 
 
 def _best_controller_saver(
-    run: RunDirectory, system: Any, shape: Any, genome: Any, settings: Any, n_cases: int
+    run: RunDirectory,
+    system: Any,
+    shape: Any,
+    genome: Any,
+    settings: Any,
+    n_cases: int,
+    delays: tuple[int, ...] = (0,),
 ) -> Callable[[Any], None]:
     from ..artifacts import make_controller, save_controller
 
@@ -359,6 +442,9 @@ def _best_controller_saver(
                 "settings": asdict(settings),
                 "n_cases": n_cases,
                 "evaluations": state.evaluations,
+                # The conditions the score is over: these delays, each under the
+                # controller's [sim] settling rule (docs/conventions.md §9).
+                "delay_steps": list(delays),
             },
         )
         save_controller(ctrl, run.path / "best_controller.json")
@@ -367,6 +453,8 @@ def _best_controller_saver(
 
 
 RATIO_COLUMNS = (Column("case", int), Column("label", str), Column("ratio", float, ".6f"))
+#: ``best_ratios.csv`` of a run for several delays: one row per (delay, case).
+RANGE_RATIO_COLUMNS = (Column("delay_steps", int), *RATIO_COLUMNS)
 
 
 def _write_results(
@@ -379,17 +467,37 @@ def _write_results(
     outcome: Any,
     settings: Any,
     t0: float,
+    conditions: list[tuple[int, Any, Any]] | None = None,
 ) -> dict[str, Any]:
-    """``summary.json``, ``best_ratios.csv`` and ``history.png`` of the best tree."""
+    """``summary.json``, ``best_ratios.csv`` and ``history.png`` of the best tree.
+
+    ``conditions`` (``(delay, loop, baseline)`` each) of a run for several delays:
+    the ratios of every condition, the summary's score their mean, with a line each.
+    """
     from ..training import Evaluator
 
     best = genome.expand(outcome.state.best_genes)[0]
-    ratios = Evaluator(system, shape, cases, base).ratios(best)[0]
+    if conditions is None:
+        parts = Evaluator(system, shape, cases, base).condition_ratios(best)
+        delays: list[int] = []
+    else:
+        pairs = [(loop, b) for _, loop, b in conditions]
+        parts = Evaluator(system, shape, cases, None, conditions=pairs).condition_ratios(best)
+        delays = [d for d, _, _ in conditions]
+    ratios = np.concatenate([p[0] for p in parts])
     rows = [
         {"case": c.index, "label": c.label, "ratio": float(r)}
-        for c, r in zip(cases, ratios, strict=True)
+        for c, r in zip(cases, parts[0][0], strict=True)
     ]
-    write_table(run.path / "best_ratios.csv", RATIO_COLUMNS, rows)
+    if delays:
+        rows = [
+            {"delay_steps": d, "case": c.index, "label": c.label, "ratio": float(r)}
+            for d, p in zip(delays, parts, strict=True)
+            for c, r in zip(cases, p[0], strict=True)
+        ]
+        write_table(run.path / "best_ratios.csv", RANGE_RATIO_COLUMNS, rows)
+    else:
+        write_table(run.path / "best_ratios.csv", RATIO_COLUMNS, rows)
     try:
         from ..plots import plot_training_history
 
@@ -397,9 +505,52 @@ def _write_results(
     except ImportError:
         pass
     summary = summarise(outcome.state, ratios, time.monotonic() - t0, settings)
+    if delays:
+        summary["conditions"] = [
+            {
+                "delay_steps": d,
+                "score": float(p[0].mean()),
+                "cases_below_one": int(np.sum(p[0] < 1.0)),
+                "baseline_settled": int(np.sum(b.success)),
+            }
+            for d, p, (_, _, b) in zip(delays, parts, conditions or [], strict=True)
+        ]
     summary["interrupted"] = outcome.interrupted
     atomic_write_json(run.path / "summary.json", summary)
     return summary
+
+
+def _conditions(
+    run: RunDirectory,
+    system: Any,
+    shape: Any,
+    cases: list[Any],
+    base: Any,
+    delays: tuple[int, ...],
+    req: TrainRequest,
+    echo: Echo,
+    bars: BarFactory,
+) -> list[tuple[int, Any, Any]] | None:
+    """``(delay, GF-LQR loop, baseline)`` per delay of a run for several (``None`` for one).
+
+    Each delay's baseline is optimised under that delay (its own cache entry, its own
+    file in the run); the first delay's is ``base``.
+    """
+    from ..loop import ClosedLoop
+
+    if len(delays) == 1:
+        return None
+    out = [(delays[0], ClosedLoop.gflqr(system, shape), base)]
+    for d in delays[1:]:
+        # The same arm under the condition's [sim]: the baseline's cache key and its
+        # static-LQR loop both read system.cfg.
+        sim_d = replace(system.cfg.sim, delay_steps=d)
+        sys_d = replace(system, cfg=replace(system.cfg, sim=sim_d))
+        b = _baseline(
+            run, sys_d, cases, req.baseline_generations, echo, bars, baseline_name(delays, d)
+        )
+        out.append((d, ClosedLoop.gflqr(system, shape, sim=sim_d), b))
+    return out
 
 
 def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_bars) -> TrainResult:
@@ -422,6 +573,8 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
         req.preset, overrides, req.config_path, previous["ga"] if previous else None
     )
     RunDirectory.check_resume(previous, settings)
+    sim, delays = resolve_conditions(request, cfg, previous)
+    cfg = replace(cfg, sim=sim)
     system = build(cfg)
     cases = _cases(system, req.n_cases)
     shape = TreeShape()
@@ -435,10 +588,18 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
                 "tree_shape": asdict(shape),
                 "n_cases": req.n_cases,
                 "baseline_generations": req.baseline_generations,
+                "delay_steps": list(delays),
             }
         )
         echo(f"run directory = {run.path}")
+        if len(delays) > 1 or sim.delay_steps or sim.settling != "first":
+            echo(
+                f"deployment settings: delay_steps {', '.join(map(str, delays))}, "
+                f"settling = {sim.settling}"
+                + (f" (hold_time {sim.hold_time:g} s)" if sim.settling == "hold" else "")
+            )
         base = _baseline(run, system, cases, req.baseline_generations, echo, bars)
+        conditions = _conditions(run, system, shape, cases, base, delays, req, echo, bars)
         genome = Genome(shape, settings.symmetry)
         if settings.symmetry != "none" and any(g != 0.0 for g in cfg.plant.gravity):
             echo(
@@ -459,12 +620,15 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
                     map=map_fn,
                     progress=progress,
                     on_generation=_best_controller_saver(
-                        run, system, shape, genome, settings, len(cases)
+                        run, system, shape, genome, settings, len(cases), delays
                     ),
+                    conditions=[(loop, b) for _, loop, b in conditions] if conditions else None,
                 )
             finally:
                 close_bar()
-        summary = _write_results(run, system, shape, genome, cases, base, outcome, settings, t0)
+        summary = _write_results(
+            run, system, shape, genome, cases, base, outcome, settings, t0, conditions
+        )
     finally:
         run.close()
     state_word = "interrupted at" if outcome.interrupted else "finished"
