@@ -262,3 +262,28 @@ def test_robustness_under_delay_reproduces_the_benchmark_counts(system, shipped,
     assert stats["success"]["lqr"] == pytest.approx(ns / 88, abs=1e-12)
     assert stats["deployment"]["delay_steps"] == 1
     assert "delay 1 sample(s), settling first" in stats["conditions"]
+
+
+def test_deployment_table_of_four_studies_and_its_report_section(tmp_path, capsys) -> None:
+    """Nominal plants (spread 0): the table holds the settled counts on the 88 cases.
+
+    GF-LQR settles 88/88 under the paper's rule and the hold rule and 48/88 under a
+    one-sample delay; the paper-rule static LQR 78/88 under hold and 64/88 under the
+    delay (issue 13's figures, measured by benchmarks/deployment.py).
+    """
+    from gflqr_cas.jobs.report import deployment_section
+
+    root = tmp_path / "dep"
+    args = ["robustness", CTRL, "--deployment", "--draws-per-case", "1", "--spread", "0"]
+    assert main([*args, "--out", str(root)]) == 0
+    assert "one-sample delay" in capsys.readouterr().out
+    table = json.loads((root / "deployment.json").read_text())
+    got = {r["condition"]: (round(88 * r["gflqr"]), round(88 * r["lqr"])) for r in table["rows"]}
+    assert got["delay1"] == (48, 64) and got["hold"][0] == 88 and got["hold"][1] == 78
+    assert got["paper"][0] == 88
+    noise = next(r for r in table["rows"] if r["condition"] == "noise")
+    assert noise["deployment"]["noise"] == [0.001, 0.01]
+    lines = "\n".join(deployment_section(root))
+    assert "| one-sample delay | 54.55 % | 72.73 % |" in lines
+    assert "measurement noise σ = 0.001 rad, 0.01 rad/s" in lines
+    assert main([*args, "--out", str(root), "--delay-steps", "1"]) == 1
