@@ -157,6 +157,15 @@ def _delays(value: Any, where: str) -> tuple[int, ...]:
     return tuple(items)
 
 
+def _saved_sim(previous: dict[str, Any]) -> Any:
+    """The ``[sim]`` settings a run's ``config.json`` holds (defaults for keys it predates)."""
+    from ..config import config_from_dict
+
+    saved = previous.get("config")
+    sim = saved.get("sim", {}) if isinstance(saved, dict) else {}
+    return config_from_dict({"sim": sim if isinstance(sim, dict) else {}}).sim
+
+
 def resolve_conditions(
     request: TrainRequest, cfg: Any, previous: dict[str, Any] | None
 ) -> tuple[Any, tuple[int, ...]]:
@@ -166,28 +175,23 @@ def resolve_conditions(
     delay_steps``. A resumed run keeps its own; a flag or --config that says otherwise
     is refused, naming the setting.
     """
-    from ..config import config_from_dict
-
     table = _train_table(request.config_path).get("delay_steps")
-    if previous is not None:
-        saved = previous.get("config", {}).get("sim", {})
-        base = config_from_dict({"sim": saved}).sim if isinstance(saved, dict) else cfg.sim
-        was = _delays(previous.get("delay_steps", [base.delay_steps]), "the run's delay_steps")
-        if request.config_path:
-            base = cfg.sim  # a --config given on resume must say what the run was
-    else:
-        base, was = cfg.sim, None
+    old = _saved_sim(previous) if previous is not None else None
+    was: tuple[int, ...] | None = None
+    if old is not None and previous is not None:
+        was = _delays(previous.get("delay_steps", [old.delay_steps]), "the run's delay_steps")
+    # A --config given on resume must say what the run was; without one, it was.
+    base = old if old is not None and not request.config_path else cfg.sim
     if request.delay_steps is not None:
         delays = _delays(request.delay_steps, "--delay-steps")
     elif table is not None:
         delays = _delays(table, "[train] delay_steps")
-    elif request.config_path or was is None:
-        delays = (base.delay_steps,)
-    else:
+    elif was is not None and not request.config_path:
         delays = was
+    else:
+        delays = (base.delay_steps,)
     sim = sim_from_flags(base, delays[0], request.settling, request.hold_time)
-    if previous is not None:
-        old = config_from_dict({"sim": previous.get("config", {}).get("sim", {})}).sim
+    if old is not None:
         for key, now, then in (
             ("delay_steps", list(delays), list(was or ())),
             ("settling", sim.settling, old.settling),
