@@ -53,7 +53,7 @@ _settling_option = click.option(
     "--settling",
     type=click.Choice(["first", "hold"]),
     help="Settling rule: the paper's first touch of the band, or hold (stay in it for "
-    "--hold-time) [the [sim] table's: first].",
+    "the hold time) [the [sim] table's, or the controller's: first].",
 )
 _hold_option = click.option(
     "--hold-time", type=float, help="Seconds a run must stay in the band under hold [2.0]."
