@@ -83,25 +83,32 @@ class TrainRun:
     baseline_generations: int | None
     resumed: bool
     generation: int = 0
+    #: The delays the run trains for, when it trains for several (docs/conventions.md §9).
+    delays: tuple[int, ...] = ()
     _lock: DirectoryLock | None = field(default=None, repr=False)
 
     @property
     def record(self) -> dict[str, Any]:
         """The ``config.json`` content."""
         return run_record(
-            self.settings, self.config, self.shape, self.n_cases, self.baseline_generations
+            self.settings,
+            self.config,
+            self.shape,
+            self.n_cases,
+            self.baseline_generations,
+            self.delays,
         )
 
-    def baseline(self) -> Baseline | None:
-        """The run's own ``baseline.json``, or ``None`` if it has none yet."""
-        path = self.path / BASELINE
+    def baseline(self, name: str = "baseline") -> Baseline | None:
+        """The run's own ``<name>.json`` (default ``baseline.json``), or ``None``."""
+        path = self.path / f"{name}.json"
         if not path.exists():
             return None
         return read_baseline(path)
 
-    def save_baseline(self, base: Baseline) -> Path:
-        """Write ``baseline.json`` atomically."""
-        return atomic_write_json(self.path / BASELINE, base.to_json())
+    def save_baseline(self, base: Baseline, name: str = "baseline") -> Path:
+        """Write ``<name>.json`` (default ``baseline.json``) atomically."""
+        return atomic_write_json(self.path / f"{name}.json", base.to_json())
 
     def close(self) -> None:
         """Release the directory lock."""
@@ -122,9 +129,10 @@ def run_record(
     shape: TreeShape,
     n_cases: int | None,
     baseline_generations: int | None,
+    delays: tuple[int, ...] = (),
 ) -> dict[str, Any]:
     """What ``config.json`` holds: every setting the run's results depend on."""
-    return {
+    record: dict[str, Any] = {
         "schema": RUN_SCHEMA,
         "ga": asdict(settings),
         "config": config.to_dict(),
@@ -132,6 +140,9 @@ def run_record(
         "n_cases": n_cases,
         "baseline_generations": baseline_generations,
     }
+    if len(delays) > 1:
+        record["delay_steps"] = list(delays)
+    return record
 
 
 def read_baseline(path: Path) -> Baseline:
@@ -172,8 +183,11 @@ def create_run(
     shape: TreeShape | None = None,
     n_cases: int | None = None,
     baseline_generations: int | None = None,
+    delays: tuple[int, ...] = (),
 ) -> TrainRun:
     """Create (or take an empty) run directory, lock it and write ``config.json``.
+
+    ``delays``: the delays a run trains for when it trains for several (recorded).
 
     Raises :class:`ArtifactError` if ``path`` is a file or is locked by another
     process, :class:`ConfigError` if it already holds a run (resume it instead).
@@ -187,7 +201,14 @@ def create_run(
         if _holds_run(p):
             raise ConfigError(f"'{p}' already holds a run; use --resume {p} to continue it")
         run = TrainRun(
-            p, settings, config, shape or TreeShape(), n_cases, baseline_generations, False
+            p,
+            settings,
+            config,
+            shape or TreeShape(),
+            n_cases,
+            baseline_generations,
+            False,
+            delays=tuple(delays) if len(delays) > 1 else (),
         )
         atomic_write_json(p / CONFIG, run.record)
     except BaseException:
@@ -217,6 +238,19 @@ def _saved_run(p: Path) -> tuple[GASettings, Config, TreeShape, int | None, int 
         if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
             raise ArtifactError(f"{where}: {name} must be a positive integer, got {v!r}")
     return settings, config, shape, n_cases, bgen
+
+
+def _saved_delays(p: Path) -> tuple[int, ...]:
+    """The delays a run trains for (empty: the one of its ``[sim]``)."""
+    meta = read_json_file(p / CONFIG, f"run settings '{p / CONFIG}'", max_bytes=1 << 20)
+    raw = meta.get("delay_steps") if isinstance(meta, dict) else None
+    if raw is None:
+        return ()
+    if not isinstance(raw, list) or not all(
+        isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in raw
+    ):
+        raise ArtifactError(f"run settings '{p / CONFIG}': delay_steps must be integers >= 0")
+    return tuple(raw)
 
 
 def _refuse_changes(
@@ -336,7 +370,9 @@ def resume_run(
             from dataclasses import replace
 
             settings = replace(settings, generations=generations)
-        run = TrainRun(p, settings, cfg, shape, n_cases, bgen, True, state.generation)
+        run = TrainRun(
+            p, settings, cfg, shape, n_cases, bgen, True, state.generation, _saved_delays(p)
+        )
         if generations is not None:
             atomic_write_json(p / CONFIG, run.record)
     except BaseException:
@@ -441,10 +477,11 @@ def open_study(
         sid = study_id(settings, json.dumps(genes))
         if (p / STUDY).exists():
             old = read_study_record(p)
+            # Every study setting counts, the deployment ones (delay, rule, noise) too.
             diff = [
                 f"{k} {getattr(old['settings'], k)!r} (asked: {getattr(settings, k)!r})"
-                for k in ("draws_per_case", "spread", "seed", "chunk_draws")
-                if getattr(old["settings"], k) != getattr(settings, k)
+                for k in asdict(settings)
+                if _differ(getattr(old["settings"], k), getattr(settings, k))
             ]
             if old["chromosome"] != genes:
                 diff.append("the controller's chromosome")

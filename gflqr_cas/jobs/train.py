@@ -26,7 +26,7 @@ from ..errors import ConfigError
 from ..files import atomic_write_json
 from ..paper import PAPER_CASES_BELOW_ONE, PAPER_N_CASES, PAPER_SCORE
 from ..tables import Column, write_table
-from .baseline import computed_baseline, write_baseline_csv
+from .baseline import computed_baseline, sim_from_flags, write_baseline_csv
 from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
 from .presets import DEFAULT_PRESET, PRESETS
 from .progress import BarFactory, no_bars
@@ -35,11 +35,13 @@ __all__ = ["PRESETS", "TrainRequest", "TrainResult", "resolve_settings", "train"
 
 Echo = Callable[[str], None]
 
-#: The GA settings a command line can set (the [train] table may set every field).
 _TRAIN_KEYS = ("preset", "pop_size", "islands", "generations", "seed", "symmetry")
+#: Keys of the [train] table that are not GA settings.
+_CONDITION_KEYS = ("delay_steps",)
 
 
 def _table_keys() -> set[str]:
+    """What a ``[train]`` table may set: a preset and every GA setting."""
     from dataclasses import fields
 
     from ..training import GASettings
@@ -66,6 +68,11 @@ class TrainRequest:
     urdf: str | None = None
     gravity: FloatSeq | None = None
     tau_max: FloatSeq | None = None
+    # Deployment settings over the [sim] table (docs/conventions.md §9); several
+    # delays train one controller for all of them.
+    delay_steps: tuple[int, ...] | None = None
+    settling: str | None = None
+    hold_time: float | None = None
 
     def check(self) -> None:
         """Refuse values no run can use, naming the option, before any work."""
@@ -112,7 +119,7 @@ def _train_table(config_path: str | None) -> dict[str, Any]:
     table = data.get("train", {})
     if not isinstance(table, dict):
         raise ConfigError("[train] must be a table")
-    known = _table_keys()
+    known = {*_table_keys(), *_CONDITION_KEYS}
     for key in table:
         if key not in known:
             raise ConfigError(
@@ -141,12 +148,70 @@ def resolve_settings(
         # value it had then (the dataclass default), not the preset's.
         values = asdict(GASettings())
         values.update({k: previous[k] for k in values if k in previous})
-    values.update({k: v for k, v in table.items() if k != "preset"})
+    values.update({k: v for k, v in table.items() if k in _table_keys() and k != "preset"})
     values.update({k: v for k, v in overrides.items() if v is not None})
     try:
         return GASettings(**values)
     except (TypeError, ValueError) as exc:
         raise ConfigError(str(exc)) from exc
+
+
+def _delays(value: Any, where: str) -> tuple[int, ...]:
+    """A list of distinct delays (samples, each >= 0), or a usage error naming ``where``."""
+    items = list(value) if isinstance(value, (list, tuple)) else [value]
+    if not items or any(isinstance(d, bool) or not isinstance(d, int) or d < 0 for d in items):
+        raise ConfigError(f"{where} must be integers >= 0, got {value!r}")
+    if len(set(items)) != len(items):
+        raise ConfigError(f"{where} lists a delay twice: {value!r}")
+    return tuple(items)
+
+
+def _saved_sim(previous: dict[str, Any]) -> Any:
+    """The ``[sim]`` settings a run's ``config.json`` holds (defaults for keys it predates)."""
+    from ..config import config_from_dict
+
+    saved = previous.get("config")
+    sim = saved.get("sim", {}) if isinstance(saved, dict) else {}
+    return config_from_dict({"sim": sim if isinstance(sim, dict) else {}}).sim
+
+
+def resolve_conditions(
+    request: TrainRequest, cfg: Any, previous: dict[str, Any] | None
+) -> tuple[Any, tuple[int, ...]]:
+    """The run's ``[sim]`` settings and the delays it trains for (the first is ``[sim]``'s).
+
+    Flags go over the ``[train] delay_steps`` list, which goes over ``[sim]
+    delay_steps``. A resumed run keeps its own; a flag or --config that says otherwise
+    is refused, naming the setting.
+    """
+    table = _train_table(request.config_path).get("delay_steps")
+    old = _saved_sim(previous) if previous is not None else None
+    was: tuple[int, ...] | None = None
+    if old is not None and previous is not None:
+        was = _delays(previous.get("delay_steps", [old.delay_steps]), "the run's delay_steps")
+    # A --config given on resume must say what the run was; without one, it was.
+    base = old if old is not None and not request.config_path else cfg.sim
+    if request.delay_steps is not None:
+        delays = _delays(request.delay_steps, "--delay-steps")
+    elif table is not None:
+        delays = _delays(table, "[train] delay_steps")
+    elif was is not None and not request.config_path:
+        delays = was
+    else:
+        delays = (base.delay_steps,)
+    sim = sim_from_flags(base, delays[0], request.settling, request.hold_time)
+    if old is not None:
+        for key, now, then in (
+            ("delay_steps", list(delays), list(was or ())),
+            ("settling", sim.settling, old.settling),
+            ("hold_time", sim.hold_time, old.hold_time),
+            ("[sim]", asdict(replace(sim, delay_steps=0)), asdict(replace(old, delay_steps=0))),
+        ):
+            if now != then:
+                raise ConfigError(
+                    f"--resume continues the run as it was: its {key} is {then!r}, not {now!r}"
+                )
+    return sim, delays
 
 
 def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> dict[str, Any]:
@@ -175,16 +240,14 @@ def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> 
 # this job only says which settings the user gave on this command line.
 
 
-def _open_new_run(request: TrainRequest) -> Any:
+def _open_new_run(request: TrainRequest, cfg: Any, delays: tuple[int, ...]) -> Any:
     """A new run directory for ``request`` (created, locked, ``config.json`` written)."""
+    from ..fuzzy import TreeShape
     from ..rundir import create_run
 
     overrides: dict[str, int | str | None] = {k: getattr(request, k) for k in _TRAIN_KEYS[1:]}
-    cfg = model_config(request.config_path, request.urdf, request.gravity, request.tau_max)
     settings = resolve_settings(request.preset, overrides, request.config_path)
     # The case count is checked against the arm's case set before anything is created.
-    from ..fuzzy import TreeShape
-
     system = build(cfg)
     _cases(system, request.n_cases)
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -196,11 +259,13 @@ def _open_new_run(request: TrainRequest) -> Any:
         shape=TreeShape(n_joints=system.n),
         n_cases=request.n_cases,
         baseline_generations=request.baseline_generations,
+        delays=delays,
     )
 
 
-def _resume_run(request: TrainRequest) -> Any:
-    """The run in ``request.resume_dir``, refusing any result-changing setting asked anew."""
+def _resume_run(request: TrainRequest) -> tuple[Any, Any, tuple[int, ...]]:
+    """The run in ``request.resume_dir`` with its ``[sim]`` and delays, refusing any
+    result-changing setting asked anew (rundir names it)."""
     from ..config import load_config
     from ..rundir import resume_run
 
@@ -226,21 +291,37 @@ def _resume_run(request: TrainRequest) -> Any:
         }
     )
     asked = load_config(request.config_path) if request.config_path else None
-    return resume_run(request.resume_dir, requested=requested, config=asked)
-
-
-# -- the steps ---------------------------------------------------------------------------
+    run = resume_run(request.resume_dir, requested=requested, config=asked)
+    try:
+        previous = {
+            "config": run.config.to_dict(),
+            "delay_steps": list(run.delays or (run.config.sim.delay_steps,)),
+        }
+        sim, delays = resolve_conditions(request, run.config, previous)
+    except BaseException:
+        run.close()
+        raise
+    return run, sim, delays
 
 
 def _cases(system: Any, n_cases: int | None) -> list[Any]:
     from ..scenarios import training_cases
 
-    cases = training_cases(system.cfg.cases, n_joints=system.n)
+    cases = training_cases(system.cfg.cases)
     if n_cases is not None:
         if not 1 <= n_cases <= len(cases):
             raise ConfigError(f"--cases must be between 1 and {len(cases)}, got {n_cases}")
         cases = cases[:n_cases]
     return cases
+
+
+def baseline_name(delays: tuple[int, ...], delay: int) -> str:
+    """File stem of a condition's baseline in a run: ``baseline``, else ``baseline-delay<d>``.
+
+    The first delay of a run (its ``[sim] delay_steps``) has the plain name, so a run
+    for one delay has the files it always had.
+    """
+    return "baseline" if delay == delays[0] else f"baseline-delay{delay}"
 
 
 def _baseline(
@@ -250,19 +331,23 @@ def _baseline(
     baseline_generations: int | None,
     echo: Echo,
     bars: BarFactory,
+    name: str = "baseline",
 ) -> Any:
-    """The run's reference J_LQR*: its own on resume, else computed (or cached)."""
+    """The run's reference J_LQR*: its own on resume, else computed (or cached).
+
+    Optimised under ``system.cfg.sim`` (the condition's settings), saved as ``name``.
+    """
     from ..baseline import BaselineSettings
 
     # A run keeps its own baseline: resuming scores children against the same J_LQR*
     # as the checkpointed parents, even if the default baseline changed meanwhile.
-    base = run.baseline()
+    base = run.baseline(name)
     if base is not None:
         if len(base.cost) != len(cases):
             raise ConfigError(
-                f"'{run.path / 'baseline.json'}' has {len(base.cost)} cases, the run {len(cases)}"
+                f"'{run.path / (name + '.json')}' has {len(base.cost)} cases, the run {len(cases)}"
             )
-        echo(f"baseline: the run's own ({run.path / 'baseline.json'})")
+        echo(f"baseline: the run's own ({run.path / (name + '.json')})")
     else:
         settings = BaselineSettings()
         if baseline_generations is not None:
@@ -270,10 +355,12 @@ def _baseline(
         base = computed_baseline(
             system, cases, settings, bars=bars, desc="baseline: optimal LQR per case"
         )
-        run.save_baseline(base)
-    write_baseline_csv(base, run.path / "baseline.csv")
+        run.save_baseline(base, name)
+    write_baseline_csv(base, run.path / f"{name}.csv")
+    sim = system.cfg.sim
+    under = "" if name == "baseline" else f" (delay_steps = {sim.delay_steps})"
     echo(
-        f"baseline: mean optimal-LQR J = {base.cost.mean():.4f}, "
+        f"baseline{under}: mean optimal-LQR J = {base.cost.mean():.4f}, "
         f"settled {int(base.success.sum())}/{len(cases)}"
     )
     return base
@@ -295,7 +382,13 @@ def _ga_progress(bars: BarFactory) -> tuple[Callable[[Any, Any], None], Callable
 
 
 def _best_controller_saver(
-    run: Any, system: Any, shape: Any, genome: Any, settings: Any, n_cases: int
+    run: Any,
+    system: Any,
+    shape: Any,
+    genome: Any,
+    settings: Any,
+    n_cases: int,
+    delays: tuple[int, ...] = (0,),
 ) -> Callable[[Any], None]:
     from ..artifacts import make_controller, save_controller
 
@@ -310,6 +403,9 @@ def _best_controller_saver(
                 "settings": asdict(settings),
                 "n_cases": n_cases,
                 "evaluations": state.evaluations,
+                # The conditions the score is over: these delays, each under the
+                # controller's [sim] settling rule (docs/conventions.md §9).
+                "delay_steps": list(delays),
             },
         )
         save_controller(ctrl, run.path / "best_controller.json")
@@ -318,6 +414,8 @@ def _best_controller_saver(
 
 
 RATIO_COLUMNS = (Column("case", int), Column("label", str), Column("ratio", float, ".6f"))
+#: ``best_ratios.csv`` of a run for several delays: one row per (delay, case).
+RANGE_RATIO_COLUMNS = (Column("delay_steps", int), *RATIO_COLUMNS)
 
 
 def _write_results(
@@ -330,17 +428,37 @@ def _write_results(
     outcome: Any,
     settings: Any,
     t0: float,
+    conditions: list[tuple[int, Any, Any]] | None = None,
 ) -> dict[str, Any]:
-    """``summary.json``, ``best_ratios.csv`` and ``history.png`` of the best tree."""
+    """``summary.json``, ``best_ratios.csv`` and ``history.png`` of the best tree.
+
+    ``conditions`` (``(delay, loop, baseline)`` each) of a run for several delays:
+    the ratios of every condition, the summary's score their mean, with a line each.
+    """
     from ..training import Evaluator
 
     best = genome.expand(outcome.state.best_genes)[0]
-    ratios = Evaluator(system, shape, cases, base).ratios(best)[0]
+    if conditions is None:
+        parts = Evaluator(system, shape, cases, base).condition_ratios(best)
+        delays: list[int] = []
+    else:
+        pairs = [(loop, b) for _, loop, b in conditions]
+        parts = Evaluator(system, shape, cases, None, conditions=pairs).condition_ratios(best)
+        delays = [d for d, _, _ in conditions]
+    ratios = np.concatenate([p[0] for p in parts])
     rows = [
         {"case": c.index, "label": c.label, "ratio": float(r)}
-        for c, r in zip(cases, ratios, strict=True)
+        for c, r in zip(cases, parts[0][0], strict=True)
     ]
-    write_table(run.path / "best_ratios.csv", RATIO_COLUMNS, rows)
+    if delays:
+        rows = [
+            {"delay_steps": d, "case": c.index, "label": c.label, "ratio": float(r)}
+            for d, p in zip(delays, parts, strict=True)
+            for c, r in zip(cases, p[0], strict=True)
+        ]
+        write_table(run.path / "best_ratios.csv", RANGE_RATIO_COLUMNS, rows)
+    else:
+        write_table(run.path / "best_ratios.csv", RATIO_COLUMNS, rows)
     try:
         from ..plots import plot_training_history
 
@@ -348,9 +466,50 @@ def _write_results(
     except ImportError:
         pass
     summary = summarise(outcome.state, ratios, time.monotonic() - t0, settings)
+    if delays:
+        summary["conditions"] = [
+            {
+                "delay_steps": d,
+                "score": float(p[0].mean()),
+                "cases_below_one": int(np.sum(p[0] < 1.0)),
+                "baseline_settled": int(np.sum(b.success)),
+            }
+            for d, p, (_, _, b) in zip(delays, parts, conditions or [], strict=True)
+        ]
     summary["interrupted"] = outcome.interrupted
     atomic_write_json(run.path / "summary.json", summary)
     return summary
+
+
+def _conditions(
+    run: Any,
+    system: Any,
+    shape: Any,
+    cases: list[Any],
+    base: Any,
+    delays: tuple[int, ...],
+    baseline_generations: int | None,
+    echo: Echo,
+    bars: BarFactory,
+) -> list[tuple[int, Any, Any]] | None:
+    """``(delay, GF-LQR loop, baseline)`` per delay of a run for several (``None`` for one).
+
+    Each delay's baseline is optimised under that delay (its own cache entry, its own
+    file in the run); the first delay's is ``base``.
+    """
+    from ..loop import ClosedLoop
+
+    if len(delays) == 1:
+        return None
+    out = [(delays[0], ClosedLoop.gflqr(system, shape), base)]
+    for d in delays[1:]:
+        # The same arm under the condition's [sim]: the baseline's cache key and its
+        # static-LQR loop both read system.cfg.
+        sim_d = replace(system.cfg.sim, delay_steps=d)
+        sys_d = replace(system, cfg=replace(system.cfg, sim=sim_d))
+        b = _baseline(run, sys_d, cases, baseline_generations, echo, bars, baseline_name(delays, d))
+        out.append((d, ClosedLoop.gflqr(system, shape, sim=sim_d), b))
+    return out
 
 
 def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_bars) -> TrainResult:
@@ -366,13 +525,27 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
     request.check()
     # Every check runs before anything is created or locked (rundir refuses, by name,
     # a resumed run's setting that would change its results).
-    run = _resume_run(request) if request.resume_dir is not None else _open_new_run(request)
+    if request.resume_dir is not None:
+        run, sim, delays = _resume_run(request)
+    else:
+        cfg = model_config(request.config_path, request.urdf, request.gravity, request.tau_max)
+        sim, delays = resolve_conditions(request, cfg, None)
+        run = _open_new_run(request, replace(cfg, sim=sim), delays)
     with run:
         settings, cfg, shape = run.settings, run.config, run.shape
         system = build(cfg)
         cases = _cases(system, run.n_cases)
         echo(f"run directory = {run.path}")
+        if len(delays) > 1 or sim.delay_steps or sim.settling != "first":
+            echo(
+                f"deployment settings: delay_steps {', '.join(map(str, delays))}, "
+                f"settling = {sim.settling}"
+                + (f" (hold_time {sim.hold_time:g} s)" if sim.settling == "hold" else "")
+            )
         base = _baseline(run, system, cases, run.baseline_generations, echo, bars)
+        conditions = _conditions(
+            run, system, shape, cases, base, delays, run.baseline_generations, echo, bars
+        )
         genome = Genome(shape, settings.symmetry)
         if settings.symmetry != "none" and any(g != 0.0 for g in cfg.plant.gravity):
             echo(
@@ -393,12 +566,15 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
                     map=map_fn,
                     progress=progress,
                     on_generation=_best_controller_saver(
-                        run, system, shape, genome, settings, len(cases)
+                        run, system, shape, genome, settings, len(cases), delays
                     ),
+                    conditions=[(loop, b) for _, loop, b in conditions] if conditions else None,
                 )
             finally:
                 close_bar()
-        summary = _write_results(run, system, shape, genome, cases, base, outcome, settings, t0)
+        summary = _write_results(
+            run, system, shape, genome, cases, base, outcome, settings, t0, conditions
+        )
     state_word = "interrupted at" if outcome.interrupted else "finished"
     echo(f"{state_word} generation {outcome.state.generation}/{settings.generations}")
     echo(f"score = {summary['score']:.4f} (paper: {PAPER_SCORE})")
