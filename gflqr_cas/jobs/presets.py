@@ -12,11 +12,13 @@ PRESETS: dict[str, dict[str, int | str | bool]] = {
     # The default run (docs/design.md, "Training search: what bought what"): the
     # paper's island size on the odd-symmetric genome, scored on one case per mirror
     # class (0.47 of the CPU time of 88 cases), and a coordinate-descent polish of the
-    # run's best when the GA crawls (not fed back into the islands).
+    # run's best when the GA crawls (not fed back into the islands). 300 generations:
+    # the measured seed-0 run of 700 had 0.9033 from generation 250 and ended at 0.9022
+    # (docs/design.md), so the last 400 generations bought 0.001 for 57 % of the time.
     "default": {
         "pop_size": 112,
         "islands": 4,
-        "generations": 700,
+        "generations": 300,
         "symmetry": "odd",
         "mirror_cases": True,
         "local_every": 5,
