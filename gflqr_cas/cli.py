@@ -44,9 +44,7 @@ def _ints(text: str | None, what: str) -> tuple[int, ...] | None:
     try:
         return tuple(int(v) for v in text.split(","))
     except ValueError:
-        raise click.BadParameter(
-            f"{what} must be comma-separated integers, got '{text}'"
-        ) from None
+        raise click.BadParameter(f"{what} must be comma-separated integers, got '{text}'") from None
 
 
 _settling_option = click.option(
@@ -352,9 +350,7 @@ def robustness(
     from .jobs.robustness import robustness as job
 
     noise = _floats(noise_text, 2, "--noise") if noise_text else None
-    request = StudyRequest(
-        out_dir=_path(out_dir), resume_dir=_path(resume_dir), noise=noise, **kw
-    )
+    request = StudyRequest(out_dir=_path(out_dir), resume_dir=_path(resume_dir), noise=noise, **kw)
     if deployment:
         table = deployment_study(controller, request, echo=_echo, bars=_bars())
         click.echo(table.text)
@@ -381,17 +377,26 @@ def robustness(
     type=click.Path(),
     help="Deployment studies directory (robustness --deployment): adds their table.",
 )
+@click.option(
+    "--verify",
+    "verify_dir",
+    type=click.Path(),
+    help="A certificate folder (gflqr-cas verify -o DIR): adds its checks and a link.",
+)
 def report(
     run_dir: str,
     rob_dir: str | None,
     ctrl_path: str | None,
     out_dir: str | None,
     dep_dir: str | None,
+    verify_dir: str | None,
 ) -> int:
     """One Markdown and one self-contained HTML report of a run."""
     from .jobs.report import report as job
 
-    md, page = job(run_dir, out_dir, rob_dir, ctrl_path, deployment_dir=dep_dir)
+    md, page = job(
+        run_dir, out_dir, rob_dir, ctrl_path, deployment_dir=dep_dir, verify_dir=verify_dir
+    )
     click.echo(f"markdown = {md}")
     click.echo(f"html = {page}")
     return 0

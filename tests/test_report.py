@@ -76,3 +76,40 @@ def test_render_html_embeds_images_and_escapes_html(tmp_path) -> None:
     assert "&lt;b&gt;x&lt;/b&gt;" in page and "<b>x</b>" not in page
     assert "<code>code</code>" in page
     assert 'src="fig.png"' not in page
+
+
+def test_report_links_a_certificate_and_labels_units(run_dir, tmp_path, monkeypatch) -> None:
+    import json
+
+    monkeypatch.setattr(
+        baseline, "compute_baseline", lambda system, cases: compute_baseline(system, cases, CHEAP)
+    )
+    cert = tmp_path / "cert"
+    cert.mkdir()
+    (cert / "certificate.md").write_text("# certificate\n")
+    (cert / "certificate.json").write_text(
+        json.dumps(
+            {
+                "preset": "quick",
+                "passed": False,
+                "failures": ["frozen-Q loop unstable at target [0, 0] deg"],
+                "checks": {
+                    "local": {
+                        "title": "local stability",
+                        "status": "holds",
+                        "enforced": True,
+                        "margin": 0.0916,
+                    },
+                },
+            }
+        )
+    )
+    out = tmp_path / "report"
+    assert main(["report", str(run_dir), "-o", str(out), "--verify", str(cert)]) == 0
+    md = (out / "report.md").read_text()
+    assert "## Verification" in md and "(../cert/certificate.md)" in md
+    assert "| local stability | holds | yes | 0.0916 |" in md
+    assert "- failure: frozen-Q loop unstable" in md
+    assert "J / J_LQR* [-]" in md and "IAC1 GF-LQR [N·m·s]" in md
+    assert "mirror-image pairs" in md and "cache key" in md
+    assert main(["report", str(run_dir), "-o", str(out), "--verify", str(tmp_path / "no")]) == 1

@@ -10,6 +10,7 @@ import base64
 import html
 import json
 import mimetypes
+import os
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,70 @@ def per_case_table(system: Any, ctrl: Any, base: Any = None) -> tuple[list[dict[
     return rows, base
 
 
+def _verification_section(cert_dir: Path, out: Path) -> list[str]:
+    """The checks of a ``gflqr-cas verify`` certificate, with a link to it."""
+    from ..artifacts import read_json_file
+
+    path = cert_dir / "certificate.json"
+    cert = read_json_file(path, f"certificate '{path}'", max_bytes=8 << 20)
+    if not isinstance(cert, dict) or not isinstance(cert.get("checks"), dict):
+        raise ArtifactError(f"'{path}' is not a gflqr-cas verify certificate")
+    link = os.path.relpath((cert_dir / "certificate.md").resolve(), out.resolve())
+    lines = [
+        "## Verification",
+        "",
+        f"Certificate: [{link}]({link}) (`gflqr-cas verify`, preset "
+        f"`{cert.get('preset', '?')}`; docs/verification.md says what each check proves). "
+        f"Passed: **{cert.get('passed')}**.",
+        "",
+        "| check | status | enforced | margin |",
+        "|---|---|---|---|",
+    ]
+    for chk in cert["checks"].values():
+        margin = chk.get("margin")
+        m = f"{margin:.4g}" if isinstance(margin, (int, float)) else str(margin)
+        enforced = "yes" if chk.get("enforced") else "no"
+        lines.append(f"| {chk.get('title')} | {chk.get('status')} | {enforced} | {m} |")
+    lines.append("")
+    lines += [f"- failure: {f}" for f in cert.get("failures", [])]
+    return [*lines, ""]
+
+
+def _variance_note(rob: dict[str, Any] | None) -> list[str]:
+    """Say why GF-LQR's median control variance can exceed LQR*'s while it uses less."""
+    try:
+        g, q = rob["both_finished"]["gflqr"], rob["both_finished"]["lqr"]  # type: ignore[index]
+        gv, qv = g["control_variance"]["p50"], q["control_variance"]["p50"]
+        gi, qi = g["IAC"]["p50"], q["IAC"]["p50"]
+        gt, qt = g["Ts"]["p50"], q["Ts"]["p50"]
+    except (KeyError, TypeError):
+        return []
+    if gv <= qv:
+        return []
+    return [
+        f"GF-LQR's median control variance ({gv:,.0f} N²m²) is above LQR*'s ({qv:,.0f}) "
+        f"although its median effort IAC is lower ({gi:.0f} against {qi:.0f} N·m·s). The "
+        "variance is taken over the steps a run lasts: GF-LQR settles sooner (median Ts "
+        f"{gt:.3g} s against {qt:.3g} s) with its torque concentrated in the first, often "
+        "saturated, part of the move, so a shorter run of larger torques has the larger "
+        "variance. Its upper quantiles (p75, p95) are the lower ones.",
+        "",
+    ]
+
+
+def _score_labels(training: dict[str, Any], score: float, below: int, n_cases: int) -> list[str]:
+    """Name the baseline behind each score when the training summary used another."""
+    trained = training.get("score")
+    if not isinstance(trained, (int, float)) or abs(float(trained) - score) < 1e-12:
+        return []
+    return [
+        f"Scores: this report's {score:.4f} ({below} of {n_cases} cases below 1) is against "
+        f"the reference above; the controller file's training score {float(trained):.4f} "
+        "is against the baseline the run trained with. Both are the same tree.",
+        "",
+    ]
+
+
 def _history_reference_note(run_dir: Path, base: Any) -> list[str]:
     """Say so when the run trained against another baseline than the report's."""
     from ..baseline import Baseline
@@ -92,9 +157,23 @@ def _history_reference_note(run_dir: Path, base: Any) -> list[str]:
     ]
 
 
+#: Units of the per-case columns, shown in the Markdown table's header.
+UNITS = {
+    "J_gflqr": "J GF-LQR [s]",
+    "J_lqr": "J LQR* [s]",
+    "ratio": "J / J_LQR* [-]",
+    "Ts_gflqr": "Ts GF-LQR [s]",
+    "Ts_lqr": "Ts LQR* [s]",
+    "IAC1_gflqr": "IAC1 GF-LQR [N·m·s]",
+    "IAC2_gflqr": "IAC2 GF-LQR [N·m·s]",
+    "IAC1_lqr": "IAC1 LQR* [N·m·s]",
+    "IAC2_lqr": "IAC2 LQR* [N·m·s]",
+}
+
+
 def md_table(rows: list[dict[str, Any]], keys: list[str]) -> str:
-    """A Markdown table of ``rows`` (floats to 4 significant digits)."""
-    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    """A Markdown table of ``rows`` (floats to 4 significant digits; headers with units)."""
+    out = ["| " + " | ".join(UNITS.get(k, k) for k in keys) + " |", "|" + "---|" * len(keys)]
     for r in rows:
         cells = [f"{r[k]:.4g}" if isinstance(r[k], float) else str(r[k]) for k in keys]
         out.append("| " + " | ".join(cells) + " |")
@@ -186,18 +265,14 @@ def deployment_section(folder: Path | None) -> list[str]:
     path = folder / "deployment.json"
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-        rows = [
-            (DEPLOYMENT_LABELS.get(r["condition"], r["condition"]), r)
-            for r in data["rows"]
-        ]
+        rows = [(DEPLOYMENT_LABELS.get(r["condition"], r["condition"]), r) for r in data["rows"]]
         head = (
             f"{data['draws_per_case']:,} plant draws per case (±{100 * data['spread']:g} % "
             f"masses and lengths, seed {data['seed']}) under each condition, both "
             f"controllers on the same draws (`{data['controller']}`)."
         )
         lines = [
-            f"| {label} | {100 * r['gflqr']:.2f} % | {100 * r['lqr']:.2f} % | "
-            f"{r['conditions']} |"
+            f"| {label} | {100 * r['gflqr']:.2f} % | {100 * r['lqr']:.2f} % | {r['conditions']} |"
             for label, r in rows
         ]
     except (OSError, ValueError, KeyError, TypeError, RecursionError) as exc:
@@ -235,6 +310,7 @@ def report(
     controller_path: str | Path | None = None,
     *,
     deployment_dir: str | Path | None = None,
+    verify_dir: str | Path | None = None,
 ) -> tuple[Path, Path]:
     """``gflqr-cas report``: ``report.md``, ``report.html`` and ``per_case.csv``.
 
@@ -261,18 +337,32 @@ def report(
     rob, rob_text = _robustness_statistics(study)
     training = ctrl.training
     settings = training.get("settings", {})
+    evaluations = training.get("evaluations")
+    n_cases = len(rows)
     md = [
         "# GF-LQR report",
         "",
-        f"Controller: `{ctrl_path}` (generation {training.get('generation', '?')}, "
-        f"{training.get('evaluations', '?')} chromosome evaluations; GA settings "
+        f"Controller: `{ctrl_path}` (generation {training.get('generation', '?')}; GA "
+        "settings "
         + ", ".join(f"{k} {v}" for k, v in settings.items())
-        + ").",
+        + "). "
+        + (
+            f"Training scored {evaluations:,} chromosomes in all, each one a closed-loop "
+            f"run per training case."
+            if isinstance(evaluations, int)
+            else ""
+        ),
         "",
         *_trained_for(system.cfg.sim, training),
-        f"Reference: per-case optimal static LQR, mean J_LQR* = {base.cost.mean():.4f} "
-        f"(baseline `{base.key}`, budget up to {base.settings.budget:,} runs per case).",
+        f"Reference: per-case optimal static LQR (LQR*), mean J_LQR* = {base.cost.mean():.4f}. "
+        f"Baseline `{base.key}` is the table's cache key: a digest of the arm, the run "
+        "settings, the cases and the optimiser's settings and version, so a table is "
+        "reused only for exactly these. Its optimiser (a grid scan, restarting CMA-ES, "
+        "pooling of optima across cases, further rounds and a local polish; "
+        f"docs/conventions.md §4) may spend up to {base.settings.budget:,} closed-loop "
+        "runs on each case.",
         "",
+        *_score_labels(training, float(ratios.mean()), int(np.sum(ratios < 1)), n_cases),
         "## Ours against the paper",
         "",
         "| quantity | ours | paper |",
@@ -292,8 +382,22 @@ def report(
             md += _history_reference_note(run, base)
     if rob_text:
         md += ["## Robustness statistics", "", "```", rob_text.rstrip(), "```", ""]
+        md += _variance_note(rob)
     md += deployment_section(deployment)
-    md += ["## Per case", "", md_table(rows, _MD_KEYS), ""]
+    if verify_dir is not None:
+        md += _verification_section(input_dir(verify_dir, "--verify"), out)
+    md += [
+        "## Per case",
+        "",
+        "J = Ts + IAC1/τ1max + IAC2/τ2max (docs/conventions.md §2) is in seconds. The "
+        "cases come in mirror-image pairs, (0,0)→(a,b) and (180,0)→(180−a,−b): for the "
+        "arm in space the dynamics and a mirror-symmetric tree treat both alike "
+        "(docs/conventions.md §3), so their rows agree to rounding; they are not "
+        "duplicates of one run.",
+        "",
+        md_table(rows, _MD_KEYS),
+        "",
+    ]
     text = "\n".join(md)
     write_table(csv_path, PER_CASE_COLUMNS, rows)
     atomic_write_text(paths["report.md"], text)
