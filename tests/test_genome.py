@@ -244,4 +244,4 @@ def test_train_with_symmetry_gives_a_symmetric_controller(tmp_path: Path, capsys
     np.testing.assert_array_equal(g.expand(g.reduce(genes))[0], genes)
     capsys.readouterr()
     assert main(["train", "--resume", str(run), "--symmetry", "even"]) != 0
-    assert "its symmetry is 'odd'" in capsys.readouterr().err
+    assert "symmetry 'odd' (asked: 'even')" in capsys.readouterr().err

@@ -1,0 +1,112 @@
+"""Fitness of a GF-LQR tree: mean ``J / J_LQR*`` over the cases, on the compiled engine.
+
+:class:`Evaluator` is what the GA, the local search, ``polish`` and the reports call to
+score chromosomes; one or more run conditions (e.g. delays), each against its own
+baseline, and optionally one case per mirror class (docs/conventions.md §6, §9).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+
+import numpy as np
+
+from .baseline import Baseline
+from .dynamics import System
+from .engine import Engine
+from .fuzzy import TreeShape
+from .genome import decode
+from .loop import BatchResult, ClosedLoop
+from .scenarios import Case, case_arrays
+from .search import mirror_classes, representatives
+
+#: An injectable ``map(function, chunks)`` (a Dask client's, for instance).
+Map = Callable[..., Iterable[BatchResult]]
+
+
+class Evaluator:
+    """Scores chromosomes: mean over cases of ``J / J_LQR*`` on the compiled engine.
+
+    With ``conditions``, a list of ``(loop, baseline)`` pairs (a
+    :class:`~gflqr_cas.loop.ClosedLoop` or its engine, and the baseline optimised under
+    the same run settings, e.g. one per ``delay_steps``), every chromosome runs the
+    cases under each condition against that condition's own ``J_LQR*``; the score is
+    the mean over conditions of their mean ratios (docs/conventions.md §9), which is
+    the mean of all ratios, as every condition has the same cases. Without them the
+    one condition is ``(engine or the system's GF-LQR loop, baseline)``.
+
+    With ``mirror`` (mirror-symmetric trees on a plant without gravity), each
+    condition runs one case per mirror class and gives every case its class's ratio
+    (docs/conventions.md §6, ``mirror_cases``).
+    """
+
+    def __init__(
+        self,
+        system: System,
+        shape: TreeShape,
+        cases: list[Case],
+        baseline: Baseline | None,
+        *,
+        engine: Engine | None = None,
+        map: Map | None = None,
+        chunk: int = 1024,
+        mirror: bool = False,
+        conditions: Sequence[tuple[ClosedLoop | Engine, Baseline]] | None = None,
+    ) -> None:
+        self.shape = shape
+        if conditions is None:
+            if baseline is None:
+                raise ValueError("an Evaluator needs a baseline or conditions")
+            conditions = [(engine or ClosedLoop.gflqr(system, shape).engine(), baseline)]
+        self.x0, self.xs = case_arrays(cases)
+        # Only where the mirror map is a symmetry of the plant (no gravity).
+        mirror = mirror and not any(g != 0.0 for g in system.cfg.plant.gravity)
+        self.conditions: list[tuple[Engine, np.ndarray, np.ndarray, np.ndarray]] = []
+        for loop, table in conditions:
+            ref = np.asarray(table.cost, dtype=float)
+            if ref.shape != (len(cases),):
+                raise ValueError("the baseline does not match the cases")
+            eng = loop.engine() if isinstance(loop, ClosedLoop) else loop
+            if mirror:
+                rep, column = representatives(mirror_classes(cases, ref))
+            else:
+                rep, column = np.arange(len(cases)), np.arange(len(cases))
+            self.conditions.append((eng, ref, rep, column))
+        # The first condition's, for callers that score one condition.
+        self.engine, self.ref, self.rep, self.column = self.conditions[0]
+        self.map = map
+        self.chunk = chunk
+
+    def condition_ratios(self, genes: np.ndarray) -> list[np.ndarray]:
+        """``J / J_LQR*`` per (chromosome, case), one array per condition."""
+        g = np.atleast_2d(genes)
+        vecs = np.array([decode(self.shape, row).to_vector() for row in g])
+        n_ind = len(g)
+        out = []
+        for engine, ref, rep, column in self.conditions:
+            n_cases = len(rep)
+            n_runs = n_ind * n_cases
+            # Small batches (a local-search step) still use every thread; results do
+            # not depend on the chunking.
+            chunk = max(1, min(self.chunk, -(-n_runs // max(1, engine.threads))))
+            res = engine.run(
+                np.tile(self.x0[rep], (n_ind, 1)),
+                np.tile(self.xs[rep], (n_ind, 1)),
+                np.repeat(vecs, n_cases, axis=0),
+                np.ones(engine.nplant),
+                chunk=chunk,
+                map=self.map,
+            )
+            out.append(res.cost.reshape(n_ind, n_cases)[:, column] / ref)
+        return out
+
+    def ratios(self, genes: np.ndarray) -> np.ndarray:
+        """``J / J_LQR*`` per (chromosome, case), the conditions side by side."""
+        return np.concatenate(self.condition_ratios(genes), axis=1)
+
+    def __call__(self, genes: np.ndarray) -> np.ndarray:
+        """Scores (lower is better) of a batch of chromosomes."""
+        parts = self.condition_ratios(genes)
+        if len(parts) == 1:
+            return parts[0].mean(axis=1)
+        return np.mean(np.stack([p.mean(axis=1) for p in parts]), axis=0)
