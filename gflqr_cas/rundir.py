@@ -28,7 +28,7 @@ import json
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -66,8 +66,26 @@ def _differ(a: Any, b: Any) -> bool:
     return json.dumps(a, sort_keys=True, default=str) != json.dumps(b, sort_keys=True, default=str)
 
 
+class _Locked:
+    """A directory held under its :class:`DirectoryLock` until closed (or ``with`` ends)."""
+
+    _lock: DirectoryLock | None
+
+    def close(self) -> None:
+        """Release the directory lock."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 @dataclass
-class TrainRun:
+class TrainRun(_Locked):
     """An open (locked) training run directory; close it, or use ``with``.
 
     ``settings``, ``config``, ``n_cases``, ``baseline_generations`` are what the run
@@ -110,17 +128,6 @@ class TrainRun:
         """Write ``<name>.json`` (default ``baseline.json``) atomically."""
         return atomic_write_json(self.path / f"{name}.json", base.to_json())
 
-    def close(self) -> None:
-        """Release the directory lock."""
-        if self._lock is not None:
-            self._lock.release()
-            self._lock = None
-
-    def __enter__(self) -> TrainRun:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def run_record(
@@ -383,7 +390,7 @@ def resume_run(
 
 
 @dataclass
-class StudyDirectory:
+class StudyDirectory(_Locked):
     """An open (locked) robustness study directory; close it, or use ``with``.
 
     ``study`` is the id its chunk names carry (pass it to
@@ -404,17 +411,6 @@ class StudyDirectory:
         atomic_write_json(self.path / "statistics.json", stats)
         atomic_write_text(self.path / "statistics.txt", text)
 
-    def close(self) -> None:
-        """Release the directory lock."""
-        if self._lock is not None:
-            self._lock.release()
-            self._lock = None
-
-    def __enter__(self) -> StudyDirectory:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def _study_record(
