@@ -189,6 +189,10 @@ ALGORITHM_VERSION = 3
 # The table for the paper's arm at default settings (docs/conventions.md), shipped so an
 # install need not spend minutes recomputing it; used only when its key is the one asked for.
 SHIPPED = "data/baseline_planar2dof.json"
+#: Further shipped tables, each used only for its own key: the paper's arm under the
+#: deployment settings of docs/conventions.md §9 (hold rule and one-sample delay),
+#: half an hour to compute on two cores.
+SHIPPED_OTHERS = ("data/baseline_planar2dof_hold_delay1.json",)
 
 
 def baseline_key(system: System, cases: list[Case], settings: BaselineSettings) -> str:
@@ -417,14 +421,24 @@ def optimise(
     return best_z, best_j
 
 
-def shipped_baseline() -> Baseline | None:
-    """The baseline table shipped with the package (paper's arm, default settings), if any."""
+def shipped_baseline(name: str = SHIPPED) -> Baseline | None:
+    """A baseline table shipped with the package (default: the paper's arm at default
+    settings), if it is there."""
     from importlib import resources
 
-    ref = resources.files("gflqr_cas").joinpath(SHIPPED)
+    ref = resources.files("gflqr_cas").joinpath(name)
     if not ref.is_file():
         return None
     return Baseline.from_json(json.loads(ref.read_text()))
+
+
+def _shipped_for(key: str) -> Baseline | None:
+    """The shipped table whose key is ``key``, if one is."""
+    for name in (SHIPPED, *SHIPPED_OTHERS):
+        table = shipped_baseline(name)
+        if table is not None and table.key == key:
+            return table
+    return None
 
 
 def compute_baseline(
@@ -451,8 +465,8 @@ def compute_baseline(
         if cached is not None:
             return cached
     if cache:
-        shipped = shipped_baseline()
-        if shipped is not None and shipped.key == key:
+        shipped = _shipped_for(key)
+        if shipped is not None:
             return shipped
     eng = engine or static_lqr_engine(system)
     z, _ = optimise(system, cases, settings, eng, progress)

@@ -211,3 +211,31 @@ def test_reduced_budget_reproduction_is_no_better_than_the_shipped_table(system,
     assert np.all(got >= shipped.cost * (1 - 1e-12)), np.flatnonzero(got < shipped.cost)
     rel = got / shipped.cost - 1
     assert float(np.median(rel)) < 0.05, float(np.median(rel))
+
+
+def test_shipped_deployment_baseline_is_current_and_real(system, tmp_path, monkeypatch) -> None:
+    """The table for the hold rule with a one-sample delay ships too (half an hour to
+    compute): its key is what those settings ask for, it is found without computing, and
+    its J are what its Q give under those settings on the engine."""
+    from dataclasses import replace
+
+    from gflqr_cas.config import Config, SimConfig
+    from gflqr_cas.dynamics import build_system
+
+    deploy = build_system(replace(Config(), sim=SimConfig(delay_steps=1, settling="hold")))
+    table = bl.shipped_baseline(bl.SHIPPED_OTHERS[0])
+    assert table is not None
+    cases = training_cases()
+    assert table.key == baseline_key(deploy, cases, BaselineSettings())
+    assert table.key != baseline_key(system, cases, BaselineSettings())
+
+    class NoEngine:
+        def run(self, *args: Any, **kwargs: Any) -> Any:
+            raise AssertionError("a shipped table must not be recomputed")
+
+    monkeypatch.setenv("GFLQR_CAS_CACHE", str(tmp_path))  # an empty cache: the shipped copy
+    found = compute_baseline(deploy, cases, engine=NoEngine(), cache=True)  # type: ignore[arg-type]
+    assert found.key == table.key
+    again = evaluate_static(static_lqr_engine(deploy), cases, table.log10_q)
+    np.testing.assert_allclose(again.cost, table.cost, rtol=1e-12)
+    assert again.success.all()
