@@ -24,6 +24,7 @@ import json
 import math
 import typing
 import zipfile
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
@@ -225,7 +226,8 @@ def read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
             }
     except ArtifactError:
         raise
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError) as exc:
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, zlib.error) as exc:
+        # zlib.error: a flipped bit inside a member's deflated data (not an OSError).
         raise ArtifactError(f"{where} is damaged: {exc}") from exc
     except (ValueError, RecursionError, MemoryError) as exc:  # JSON, UTF-8, npy headers
         raise ArtifactError(f"{where} is damaged: {type(exc).__name__}") from exc

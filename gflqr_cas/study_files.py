@@ -19,6 +19,7 @@ import json
 import math
 import re
 import zipfile
+import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -189,7 +190,15 @@ def check_chunk(chunk_dir: Path, chunk: Chunk) -> None:
                 )
     except ArtifactError:
         raise
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError, MemoryError) as exc:
+    except (
+        zipfile.BadZipFile,
+        OSError,
+        EOFError,
+        ValueError,
+        KeyError,
+        MemoryError,
+        zlib.error,
+    ) as exc:
         raise ArtifactError(f"{where} is damaged: {type(exc).__name__}: {exc}") from exc
 
 
@@ -237,7 +246,7 @@ class StudyTable(Mapping[str, np.ndarray]):
                         with np.load(p, allow_pickle=False) as npz:
                             parts.append(npz[key])
                     self._cache[key] = np.concatenate(parts) if parts else np.zeros(0, DTYPES[key])
-            except (zipfile.BadZipFile, OSError, ValueError, KeyError) as exc:
+            except (zipfile.BadZipFile, OSError, ValueError, KeyError, zlib.error) as exc:
                 raise ArtifactError(f"study data '{self._source}' is damaged: {exc}") from exc
         return self._cache[key]
 

@@ -634,3 +634,28 @@ def test_sweeps_polish_the_best_without_changing_the_islands() -> None:
     # Four sweeps of first improvements on a separable score: far below the GA alone.
     assert swept.best_score < plain.best_score
     assert swept.best_score == score(genome.expand(swept.best_genes))[0]
+
+
+def test_checkpoint_with_a_broken_deflate_stream_is_damaged_not_a_traceback(tmp_path) -> None:
+    """A flip that makes a member's deflated data invalid raises zlib.error inside
+    zipfile (not an OSError); the loader must still name the file as damaged."""
+    import struct
+    import zipfile
+
+    from gflqr_cas.errors import ArtifactError
+    from gflqr_cas.training import load_checkpoint
+
+    _start(tmp_path)
+    p = tmp_path / "checkpoint.npz"
+    data = bytearray(p.read_bytes())
+    with zipfile.ZipFile(p) as zf:
+        info = max(zf.infolist(), key=lambda i: i.compress_size)
+    assert info.compress_type == zipfile.ZIP_DEFLATED
+    name_len, extra_len = struct.unpack(
+        "<HH", data[info.header_offset + 26 : info.header_offset + 30]
+    )
+    # The first byte of a deflate stream holds the block type; 0b11 is reserved: invalid.
+    data[info.header_offset + 30 + name_len + extra_len] |= 0b110
+    p.write_bytes(bytes(data))
+    with pytest.raises(ArtifactError, match="damaged"):
+        load_checkpoint(tmp_path)
