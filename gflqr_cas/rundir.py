@@ -129,7 +129,6 @@ class TrainRun(_Locked):
         return atomic_write_json(self.path / f"{name}.json", base.to_json())
 
 
-
 def run_record(
     settings: GASettings,
     config: Config,
@@ -225,7 +224,10 @@ def create_run(
     return run
 
 
-def _saved_run(p: Path) -> tuple[GASettings, Config, TreeShape, int | None, int | None]:
+def _saved_run(
+    p: Path,
+) -> tuple[GASettings, Config, TreeShape, int | None, int | None, tuple[int, ...]]:
+    """The run record: settings, config, shape, case count, baseline budget, delays."""
     where = f"run settings '{p / CONFIG}'"
     if not (p / CONFIG).is_file():
         raise ConfigError(f"'{p}' is not a training run directory (no {CONFIG})")
@@ -244,20 +246,13 @@ def _saved_run(p: Path) -> tuple[GASettings, Config, TreeShape, int | None, int 
     for name, v in (("n_cases", n_cases), ("baseline_generations", bgen)):
         if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
             raise ArtifactError(f"{where}: {name} must be a positive integer, got {v!r}")
-    return settings, config, shape, n_cases, bgen
-
-
-def _saved_delays(p: Path) -> tuple[int, ...]:
-    """The delays a run trains for (empty: the one of its ``[sim]``)."""
-    meta = read_json_file(p / CONFIG, f"run settings '{p / CONFIG}'", max_bytes=1 << 20)
-    raw = meta.get("delay_steps") if isinstance(meta, dict) else None
-    if raw is None:
-        return ()
+    # The delays a run trains for, when several (absent: the one of its [sim]).
+    raw = meta.get("delay_steps", [])
     if not isinstance(raw, list) or not all(
         isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in raw
     ):
-        raise ArtifactError(f"run settings '{p / CONFIG}': delay_steps must be integers >= 0")
-    return tuple(raw)
+        raise ArtifactError(f"{where}: delay_steps must be integers >= 0")
+    return settings, config, shape, n_cases, bgen, tuple(raw)
 
 
 def _refuse_changes(
@@ -347,7 +342,7 @@ def resume_run(
     lock.acquire()
     try:
         _refuse_links(p)
-        settings, cfg, shape, n_cases, bgen = _saved_run(p)
+        settings, cfg, shape, n_cases, bgen, delays = _saved_run(p)
         _refuse_changes(p, settings, cfg, n_cases, bgen, req, config)
         genome = Genome(shape, settings.symmetry)
         expect: dict[str, Any] | None = None
@@ -377,9 +372,7 @@ def resume_run(
             from dataclasses import replace
 
             settings = replace(settings, generations=generations)
-        run = TrainRun(
-            p, settings, cfg, shape, n_cases, bgen, True, state.generation, _saved_delays(p)
-        )
+        run = TrainRun(p, settings, cfg, shape, n_cases, bgen, True, state.generation, delays)
         if generations is not None:
             atomic_write_json(p / CONFIG, run.record)
     except BaseException:
@@ -410,7 +403,6 @@ class StudyDirectory(_Locked):
 
         atomic_write_json(self.path / "statistics.json", stats)
         atomic_write_text(self.path / "statistics.txt", text)
-
 
 
 def _study_record(
