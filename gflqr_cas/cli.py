@@ -215,6 +215,12 @@ def baseline(no_pool: bool, no_cache: bool, **kw: Any) -> int:
     f"[the preset's: {describe('symmetry')}].",
 )
 @click.option(
+    "--tree",
+    type=click.Choice(["paper", "fine"]),
+    help="Tree shape: the paper's, or 'fine' (beyond the paper: consequents and bounds "
+    "on 1,001-level grids) [paper, or the preset's].",
+)
+@click.option(
     "--out", "out_dir", type=click.Path(), help="Run directory (default runs/train-<time>)."
 )
 @click.option(

@@ -77,13 +77,14 @@ class Evaluator:
         self.map = map
         self.chunk = chunk
 
-    def condition_ratios(self, genes: np.ndarray) -> list[np.ndarray]:
-        """``J / J_LQR*`` per (chromosome, case), one array per condition."""
+    def _condition_costs(self, genes: np.ndarray) -> list[tuple[BatchResult, np.ndarray, int]]:
+        """Per condition: the engine's results (chromosome-major), the case columns
+        and the chromosome count."""
         g = np.atleast_2d(genes)
         vecs = np.array([decode(self.shape, row).to_vector() for row in g])
         n_ind = len(g)
         out = []
-        for engine, ref, rep, column in self.conditions:
+        for engine, _ref, rep, column in self.conditions:
             n_cases = len(rep)
             n_runs = n_ind * n_cases
             # Small batches (a local-search step) still use every thread; results do
@@ -97,8 +98,32 @@ class Evaluator:
                 chunk=chunk,
                 map=self.map,
             )
-            out.append(res.cost.reshape(n_ind, n_cases)[:, column] / ref)
+            out.append((res, column, n_ind))
         return out
+
+    def condition_ratios(self, genes: np.ndarray) -> list[np.ndarray]:
+        """``J / J_LQR*`` per (chromosome, case), one array per condition."""
+        return [
+            res.cost.reshape(n_ind, -1)[:, column] / cond[1]
+            for (res, column, n_ind), cond in zip(
+                self._condition_costs(genes), self.conditions, strict=True
+            )
+        ]
+
+    def with_smooth(self, genes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Scores of a batch and the same mean with ``cost_smooth`` (the cost with the
+        interpolated settling time, without ``dt`` steps: a ranking aid for CMA-ES),
+        from one set of runs."""
+        parts = self._condition_costs(genes)
+        score = [
+            (res.cost.reshape(n_ind, -1)[:, column] / cond[1]).mean(axis=1)
+            for (res, column, n_ind), cond in zip(parts, self.conditions, strict=True)
+        ]
+        smooth = [
+            (res.cost_smooth.reshape(n_ind, -1)[:, column] / cond[1]).mean(axis=1)
+            for (res, column, n_ind), cond in zip(parts, self.conditions, strict=True)
+        ]
+        return np.mean(np.stack(score), axis=0), np.mean(np.stack(smooth), axis=0)
 
     def ratios(self, genes: np.ndarray) -> np.ndarray:
         """``J / J_LQR*`` per (chromosome, case), the conditions side by side."""

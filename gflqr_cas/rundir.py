@@ -40,7 +40,7 @@ from .files import DirectoryLock, atomic_write_json
 from .fuzzy import TreeShape
 from .genome import Genome
 from .jobs.presets import PRESETS
-from .runfiles import CHECKPOINT, HISTORY, LEGACY_CHECKPOINT, load_checkpoint
+from .runfiles import CHECKPOINT, HISTORY, LEGACY_CHECKPOINT, ga_record, load_checkpoint
 from .training import GASettings
 
 CONFIG = "config.json"
@@ -349,9 +349,8 @@ def resume_run(
         base_path = p / BASELINE
         if base_path.exists():
             base = read_baseline(base_path)
-            ga = {k: v for k, v in asdict(settings).items() if k != "generations"}
             expect = {
-                "ga": ga,
+                "ga": ga_record(settings),
                 "tree_shape": asdict(shape),
                 "config": cfg.to_dict(),
                 "baseline_key": base.key,

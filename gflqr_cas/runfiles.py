@@ -32,6 +32,23 @@ _NOT_CHECKPOINTED = frozenset({"history"})
 _INT_COLUMNS = ("generation", "evaluations")
 
 
+#: GASettings fields added after checkpoints existed, with the value they had before:
+#: left out of a checkpoint's settings at that value, so older runs still resume.
+_LATER_FIELDS = {"cma_evaluations": 0, "cma_popsize": 0, "cma_smooth": False}
+
+
+def ga_record(settings: GASettings) -> dict[str, Any]:
+    """The GA settings a checkpoint must match: all but the number of generations
+    (and the later fields at their old meaning)."""
+    from dataclasses import asdict
+
+    return {
+        k: v
+        for k, v in asdict(settings).items()
+        if k != "generations" and not (k in _LATER_FIELDS and v == _LATER_FIELDS[k])
+    }
+
+
 def checkpoint_settings(
     system: System, shape: TreeShape, baseline: Baseline, settings: GASettings
 ) -> dict[str, Any]:
@@ -43,9 +60,8 @@ def checkpoint_settings(
     """
     from dataclasses import asdict
 
-    ga = {k: v for k, v in asdict(settings).items() if k != "generations"}
     return {
-        "ga": ga,
+        "ga": ga_record(settings),
         "tree_shape": asdict(shape),
         "config": system.cfg.to_dict(),
         "baseline_key": baseline.key,

@@ -95,6 +95,13 @@ class GASettings:
     # ``local_stall = inf`` sweeps every ``local_every`` generations.
     local_every: int = 0
     local_stall: float = 1e-3
+    # First stage (:mod:`gflqr_cas.cmaes`): restarted CMA-ES on the relaxed genes for
+    # this many evaluations; its best chromosomes then seed the islands. 0 = none (the
+    # paper's GA). ``cma_popsize`` 0 is cma's default; ``cma_smooth`` ranks CMA-ES
+    # candidates by the smoothed cost (``cost_smooth``).
+    cma_evaluations: int = 0
+    cma_popsize: int = 0
+    cma_smooth: bool = False
 
     def __post_init__(self) -> None:
         check_symmetry(self.symmetry)
@@ -106,6 +113,12 @@ class GASettings:
             raise ValueError(
                 f"local_every must be a non-negative integer, got {self.local_every!r}"
             )
+        for name in ("cma_evaluations", "cma_popsize"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+        if not isinstance(self.cma_smooth, bool):
+            raise ValueError(f"cma_smooth must be true or false, got {self.cma_smooth!r}")
         if not self.local_stall >= 0:
             raise ValueError(f"local_stall must be >= 0, got {self.local_stall!r}")
         if not isinstance(self.mirror_cases, bool):
@@ -155,6 +168,12 @@ class GAState:
     since_local: int = 0
     # Whether ``best_genes`` came out of a sweep that found no further improvement.
     best_polished: bool = False
+    # The CMA-ES stage (GASettings.cma_evaluations): done yet, its evaluations, its
+    # best score and wall time (also counted in ``evaluations`` and ``seconds``).
+    cma_done: bool = False
+    cma_evaluations: int = 0
+    cma_score: float = float("inf")
+    cma_seconds: float = 0.0
 
 
 def _diversity(genes: np.ndarray) -> float:
@@ -359,6 +378,59 @@ class GeneticAlgorithm:
         self._record(state)
         return state
 
+    def cma_stage(
+        self, state: GAState, progress: Callable[[int, int, float], None] | None = None
+    ) -> None:
+        """Run the CMA-ES stage and seed the islands with what it found.
+
+        Its best distinct chromosomes are dealt round the islands, each replacing an
+        island's worst; the run's best follows. A pure function of the settings (the
+        stage's sampler is seeded from ``settings.seed``), so a run killed during the
+        stage redoes it on resume and goes on exactly as if never stopped.
+        """
+        import time
+
+        from .cmaes import cma_search
+
+        s = self.settings
+        t0 = time.monotonic()
+        score: Callable[[np.ndarray], Any] = self.evaluate
+        rank = None
+        if s.cma_smooth:
+            full = self._evaluate_full
+            with_smooth = getattr(full, "with_smooth", None)
+            if with_smooth is None:
+                raise ValueError("cma_smooth needs an Evaluator (its with_smooth scores)")
+
+            def rank(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                return with_smooth(self.genome.expand(g))
+
+        found = cma_search(
+            score,
+            self.card,
+            evaluations=s.cma_evaluations,
+            seed=s.seed,
+            popsize=s.cma_popsize,
+            keep=2 * s.islands,
+            rank=rank,
+            progress=progress,
+        )
+        for k, (g, sc) in enumerate(zip(found.genes, found.scores, strict=True)):
+            isl = state.islands[k % len(state.islands)]
+            worst = int(np.argmax(isl.scores))
+            isl.genes[worst] = g
+            isl.scores[worst] = sc
+        state.evaluations += found.evaluations
+        state.cma_done = True
+        state.cma_evaluations = found.evaluations
+        state.cma_score = float(found.scores[0]) if len(found.scores) else float("inf")
+        state.cma_seconds = time.monotonic() - t0
+        state.seconds += state.cma_seconds
+        self._update_best(state)
+        # Generation 0's row now describes the seeded islands.
+        state.history.pop()
+        self._record(state)
+
     @staticmethod
     def _update_best(state: GAState) -> None:
         """Take the islands' best into the run's best if it is better."""
@@ -553,13 +625,16 @@ def run_training(
     progress: Callable[[GAState, GASettings], None] | None = None,
     on_generation: Callable[[GAState], None] | None = None,
     conditions: Sequence[tuple[ClosedLoop | Engine, Baseline]] | None = None,
+    cma_progress: Callable[[int, int, float], None] | None = None,
 ) -> TrainOutcome:
     """Train, checkpointing after every generation; Ctrl-C/SIGTERM stop cleanly.
 
     With ``resume`` the run continues from ``run_dir``'s checkpoint (to
     ``settings.generations`` in total) and goes on exactly as if never stopped.
     ``conditions`` (see :class:`Evaluator`) scores under several run settings at once;
-    ``baseline`` then seeds the start.
+    ``baseline`` then seeds the start. With ``settings.cma_evaluations`` the CMA-ES
+    stage runs after generation 0 (``cma_progress`` shows it) and is checkpointed when
+    done.
     """
     import signal
     import time
@@ -600,6 +675,13 @@ def run_training(
             write_history(state, run_dir)
         else:
             state = ga.initial_state()
+            write_history(state, run_dir)
+            save_checkpoint(state, run_dir, ckpt_settings)
+            if on_generation:
+                on_generation(state)
+        if settings.cma_evaluations and not state.cma_done:
+            ga.cma_stage(state, cma_progress)
+            # The stage's result replaces generation 0's row and checkpoint.
             write_history(state, run_dir)
             save_checkpoint(state, run_dir, ckpt_settings)
             if on_generation:

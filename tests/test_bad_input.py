@@ -394,6 +394,16 @@ PROBES += [
         "preset",
     ),
     P(
+        "resume-tree",
+        lambda e: ["train", "--resume", e.run(), "--tree", "fine"],
+        "--tree",
+    ),
+    P(
+        "train-tree-unknown-in-config",
+        lambda e: ["train", "--config", e.toml("[train]\ntree = 'huge'\n"), "--cases", "1"],
+        "unknown tree 'huge'",
+    ),
+    P(
         "resume-config-not-json",
         lambda e: ["train", "--resume", _run_with("config.json", "{")(e)],
         "config.json",

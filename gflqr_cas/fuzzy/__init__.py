@@ -61,12 +61,13 @@ from .evaluation import (
     tsk2,
     tsk2_numpy,
 )
-from .structure import BID_RANGE, S_RANGE, TreeParams, TreeShape
+from .structure import BID_RANGE, S_RANGE, TREES, TreeParams, TreeShape, tree_shape
 from .text import RuleFiring, format_tree, mf_labels, strongest_rules
 
 __all__ = [
     "BID_RANGE",
     "S_RANGE",
+    "TREES",
     "RuleFiring",
     "TreeParams",
     "TreeShape",
@@ -80,6 +81,7 @@ __all__ = [
     "tree_function",
     "tree_outputs",
     "tree_outputs_numpy",
+    "tree_shape",
     "tsk2",
     "tsk2_numpy",
 ]

@@ -46,6 +46,31 @@ def _check_positive(name: str, value: object) -> None:
         raise ValueError(f"{name} must be finite and > 0, got {value}")
 
 
+#: Named tree shapes a run can train (``gflqr-cas train --tree``): the TreeShape
+#: fields each sets. ``paper`` is the paper's tree (docs/conventions.md §5). ``fine`` is
+#: beyond the paper, labelled as such: the same rules and membership functions, with
+#: consequents on 1,001 levels (steps of 0.002 for a bid, 0.001 for a Q level) and
+#: bounds on a 0.001-decade grid, i.e. practically real-valued (docs/design.md,
+#: "Training search").
+TREES: dict[str, dict[str, int]] = {
+    "paper": {},
+    "fine": {"bid_levels": 1001, "q_levels": 1001, "bound_grid": 8001},
+}
+
+
+def tree_shape(name: str, n_joints: int = 2) -> TreeShape:
+    """The named tree shape (:data:`TREES`) for an arm of ``n_joints``.
+
+    Raises
+    ------
+    ValueError
+        For a name that is not in :data:`TREES`.
+    """
+    if name not in TREES:
+        raise ValueError(f"unknown tree '{name}'; known: {', '.join(TREES)}")
+    return TreeShape(n_joints=n_joints, **TREES[name])
+
+
 @dataclass(frozen=True)
 class TreeShape:
     """Structure of a Genetic Fuzzy Tree (everything that is *not* trained).

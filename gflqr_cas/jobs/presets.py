@@ -34,6 +34,9 @@ PRESETS: dict[str, dict[str, int | str | bool]] = {
     "paper": {"pop_size": 112, "islands": 4, "generations": 1500, "symmetry": "none"},
 }
 
+#: Presets that train another tree than the paper's (gflqr_cas.fuzzy.TREES).
+PRESET_TREES: dict[str, str] = {}
+
 #: The preset used when neither ``--preset`` nor a ``[train]`` table names one.
 DEFAULT_PRESET = "default"
 

@@ -28,7 +28,7 @@ from ..paper import PAPER_CASES_BELOW_ONE, PAPER_N_CASES, PAPER_SCORE
 from ..tables import Column, write_table
 from .baseline import computed_baseline, sim_from_flags, write_baseline_csv
 from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
-from .presets import DEFAULT_PRESET, PRESETS
+from .presets import DEFAULT_PRESET, PRESET_TREES, PRESETS
 from .progress import BarFactory, no_bars
 
 __all__ = ["PRESETS", "TrainRequest", "TrainResult", "resolve_settings", "train"]
@@ -37,7 +37,7 @@ Echo = Callable[[str], None]
 
 _TRAIN_KEYS = ("preset", "pop_size", "islands", "generations", "seed", "symmetry")
 #: Keys of the [train] table that are not GA settings.
-_CONDITION_KEYS = ("delay_steps",)
+_CONDITION_KEYS = ("delay_steps", "tree")
 
 
 def _table_keys() -> set[str]:
@@ -73,6 +73,8 @@ class TrainRequest:
     delay_steps: tuple[int, ...] | None = None
     settling: str | None = None
     hold_time: float | None = None
+    # The tree shape (gflqr_cas.fuzzy.TREES): "paper" unless the preset names another.
+    tree: str | None = None
 
     def check(self) -> None:
         """Refuse values no run can use, naming the option, before any work."""
@@ -93,6 +95,7 @@ class TrainRequest:
                 ("--out", self.out_dir),
                 ("--preset", self.preset),
                 ("--cases", self.n_cases),
+                ("--tree", self.tree),
             ):
                 if value is not None:
                     raise ConfigError(
@@ -218,9 +221,10 @@ def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> 
     """Headline figures of a run, beside the paper's.
 
     ``wall_seconds`` is this session's wall time from the job's start (arm, baseline,
-    GA, results); ``training_seconds`` the GA's time over every session of the run.
+    GA, results); ``training_seconds`` the search's time (CMA-ES stage and GA) over
+    every session of the run; ``cma`` the CMA-ES stage's share, when there is one.
     """
-    return {
+    out = {
         "generation": state.generation,
         "generations": settings.generations,
         "score": float(ratios.mean()),
@@ -233,6 +237,13 @@ def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> 
         "paper_cases_below_one": PAPER_CASES_BELOW_ONE,
         "settings": asdict(settings),
     }
+    if getattr(state, "cma_done", False):
+        out["cma"] = {
+            "evaluations": state.cma_evaluations,
+            "score": state.cma_score,
+            "seconds": round(state.cma_seconds, 1),
+        }
+    return out
 
 
 # -- the run directory ------------------------------------------------------------------
@@ -242,7 +253,7 @@ def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> 
 
 def _open_new_run(request: TrainRequest, cfg: Any, delays: tuple[int, ...]) -> Any:
     """A new run directory for ``request`` (created, locked, ``config.json`` written)."""
-    from ..fuzzy import TreeShape
+    from ..fuzzy import tree_shape
     from ..rundir import create_run
 
     overrides: dict[str, int | str | None] = {k: getattr(request, k) for k in _TRAIN_KEYS[1:]}
@@ -256,7 +267,7 @@ def _open_new_run(request: TrainRequest, cfg: Any, delays: tuple[int, ...]) -> A
         output_dir(path, "--out"),
         settings=settings,
         config=cfg,
-        shape=TreeShape(n_joints=system.n),
+        shape=tree_shape(tree_name(request), system.n),
         n_cases=request.n_cases,
         baseline_generations=request.baseline_generations,
         delays=delays,
@@ -302,6 +313,18 @@ def _resume_run(request: TrainRequest) -> tuple[Any, Any, tuple[int, ...]]:
         run.close()
         raise
     return run, sim, delays
+
+
+def tree_name(request: TrainRequest) -> str:
+    """The run's tree: ``--tree``, else ``[train] tree``, else the preset's, else paper."""
+    from ..fuzzy import TREES
+
+    table = _train_table(request.config_path)
+    preset = request.preset or table.get("preset") or DEFAULT_PRESET
+    name = request.tree or table.get("tree") or PRESET_TREES.get(str(preset), "paper")
+    if name not in TREES:
+        raise ConfigError(f"unknown tree '{name}'; known: {', '.join(TREES)}")
+    return str(name)
 
 
 def _cases(system: Any, n_cases: int | None) -> list[Any]:
@@ -553,6 +576,11 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
                 "alike, which gravity breaks; --symmetry none searches the full tree"
             )
         progress, close_bar = _ga_progress(bars)
+        cma_bar = bars("CMA-ES", "eval")
+
+        def cma_progress(done: int, total: int, best: float) -> None:
+            cma_bar.update(done, total, best=f"{best:.4f}")
+
         with dask_pool(request.dask_address) as map_fn:
             try:
                 outcome = run_training(
@@ -569,8 +597,10 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
                         run, system, shape, genome, settings, len(cases), delays
                     ),
                     conditions=[(loop, b) for _, loop, b in conditions] if conditions else None,
+                    cma_progress=cma_progress,
                 )
             finally:
+                cma_bar.close()
                 close_bar()
         summary = _write_results(
             run, system, shape, genome, cases, base, outcome, settings, t0, conditions

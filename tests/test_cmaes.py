@@ -1,0 +1,176 @@
+"""The CMA-ES stage of the search: on integer problems with known optima, and in a run."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gflqr_cas.artifacts import load_controller
+from gflqr_cas.cli import main
+from gflqr_cas.cmaes import cma_search
+
+CARD = np.array([3, 3, 7, 7, 7, 7, 81, 81])
+TARGET = np.array([0, 2, 1, 6, 3, 5, 17, 64])
+
+
+def _coupled(g: np.ndarray) -> np.ndarray:
+    """A non-separable integer bowl with its minimum 0 at TARGET (scaled per range)."""
+    d = (np.atleast_2d(g) - TARGET) / (CARD - 1)
+    mix = d + 0.8 * np.roll(d, 1, axis=1)
+    return (mix**2).sum(axis=1) * 100.0
+
+
+def test_finds_the_integer_optimum_of_a_coupled_bowl() -> None:
+    calls: list[int] = []
+
+    def evaluate(g: np.ndarray) -> np.ndarray:
+        assert g.dtype == np.int64 and g.ndim == 2
+        assert ((g >= 0) & (g < CARD)).all()  # every candidate is on the grid
+        calls.append(len(g))
+        return _coupled(g)
+
+    out = cma_search(evaluate, CARD, evaluations=4000, seed=3, keep=5)
+    assert np.array_equal(out.genes[0], TARGET) and out.scores[0] == 0.0
+    # The budget is met and overrun by less than one (possibly doubled) population.
+    assert out.evaluations == sum(calls) >= 4000
+    assert out.evaluations - 4000 < max(calls)
+    # Distinct chromosomes, best first, their scores the true ones.
+    assert len({g.tobytes() for g in out.genes}) == len(out.genes) == 5
+    assert np.all(np.diff(out.scores) >= 0)
+    np.testing.assert_array_equal(out.scores, _coupled(out.genes))
+    best = [b for _, b in out.history]
+    assert best == sorted(best, reverse=True) and best[-1] == 0.0
+
+
+def test_same_seed_same_result_another_seed_another_path() -> None:
+    a = cma_search(_coupled, CARD, evaluations=600, seed=1)
+    b = cma_search(_coupled, CARD, evaluations=600, seed=1)
+    c = cma_search(_coupled, CARD, evaluations=600, seed=2)
+    assert np.array_equal(a.genes, b.genes) and a.history == b.history
+    assert a.history != c.history
+
+
+def test_rank_steers_the_search_while_the_archive_keeps_true_scores() -> None:
+    """Ranking by another function moves the search there; archived scores stay true."""
+    other = np.array([2, 0, 5, 0, 6, 1, 70, 3])
+
+    def rank(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = (np.atleast_2d(g) - other) / (CARD - 1)
+        return _coupled(g), (d**2).sum(axis=1)
+
+    out = cma_search(_coupled, CARD, evaluations=3000, seed=4, rank=rank)
+    np.testing.assert_array_equal(out.scores, _coupled(out.genes))
+    # The search went to ``other`` (its rank's optimum) and so passed it.
+    assert any(np.array_equal(g, other) for g in out.genes) or out.scores[0] <= _coupled(
+        other[None]
+    )[0]
+
+
+def test_non_finite_scores_count_as_bad_not_as_a_crash() -> None:
+    def evaluate(g: np.ndarray) -> np.ndarray:
+        s = _coupled(g)
+        s[np.atleast_2d(g)[:, 0] == 2] = np.nan  # a third of the space "does not run"
+        return s
+
+    out = cma_search(evaluate, CARD, evaluations=2000, seed=5)
+    assert np.isfinite(out.scores).all() and out.genes[0][0] != 2
+
+
+# -- in a training run ----------------------------------------------------------------
+
+SMALL = ["--cases", "3", "--pop-size", "4", "--islands", "2", "--baseline-generations", "3"]
+
+
+def _history(run: Path) -> list[dict[str, str]]:
+    with (run / "history.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def cma_toml(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("cfg") / "cma.toml"
+    p.write_text("[train]\nsymmetry = 'odd'\ncma_evaluations = 120\ncma_popsize = 8\n")
+    return p
+
+
+def _train(run: Path, generations: int, toml: Path, *extra: str) -> int:
+    args = ["--generations", str(generations), "--seed", "2", "--out", str(run)]
+    return main(["train", *SMALL, *args, "--config", str(toml), *extra])
+
+
+def test_stage_seeds_the_run_and_is_counted(cma_toml, tmp_path) -> None:
+    run = tmp_path / "run"
+    assert _train(run, 2, cma_toml) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    cma = summary["cma"]
+    assert cma["evaluations"] >= 120 and cma["seconds"] > 0
+    rows = _history(run)
+    assert len(rows) == 3
+    # Generation 0 holds the 8 random/seeded chromosomes plus the stage's evaluations;
+    # its best is no worse than the stage's (the stage's best is in the islands).
+    assert int(rows[0]["evaluations"]) == 8 + cma["evaluations"]
+    assert float(rows[0]["best"]) <= cma["score"]
+    assert summary["score"] <= cma["score"] + 1e-12
+    assert summary["evaluations"] == int(rows[-1]["evaluations"])
+
+
+def test_interrupted_stage_resumes_to_the_same_run(cma_toml, tmp_path, monkeypatch) -> None:
+    """A run stopped inside the CMA-ES stage redoes it on resume and ends identically."""
+    import gflqr_cas.cmaes as cmaes
+
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    assert _train(whole, 3, cma_toml) == 0
+    real = cmaes.cma_search
+
+    def stopped(*a, **kw):  # Ctrl-C after a few CMA-ES iterations
+        def progress(done: int, total: int, best: float) -> None:
+            if done >= 40:
+                raise KeyboardInterrupt
+
+        kw["progress"] = progress
+        return real(*a, **kw)
+
+    monkeypatch.setattr(cmaes, "cma_search", stopped)
+    assert _train(split, 3, cma_toml) == 130
+    monkeypatch.setattr(cmaes, "cma_search", real)
+    assert main(["train", "--resume", str(split)]) == 0
+    assert _history(split) == _history(whole)
+    a = load_controller(whole / "best_controller.json")
+    b = load_controller(split / "best_controller.json")
+    assert np.array_equal(a.genes, b.genes)
+
+
+def test_runs_from_before_the_stage_keep_their_checkpoint_settings() -> None:
+    """A checkpoint written before the CMA-ES fields existed still matches its run."""
+    from dataclasses import asdict
+
+    from gflqr_cas.runfiles import ga_record
+    from gflqr_cas.training import GASettings
+
+    old = {k: v for k, v in asdict(GASettings()).items() if not k.startswith("cma_")}
+    old.pop("generations")
+    assert ga_record(GASettings()) == old
+    assert ga_record(GASettings(cma_evaluations=10))["cma_evaluations"] == 10
+
+
+def test_fine_tree_run_records_its_shape(tmp_path) -> None:
+    run = tmp_path / "fine"
+    assert main(["train", *SMALL, "--generations", "1", "--tree", "fine", "--out", str(run)]) == 0
+    ctrl = load_controller(run / "best_controller.json")
+    shape = ctrl.shape
+    assert (shape.bid_levels, shape.q_levels, shape.bound_grid) == (1001, 1001, 8001)
+    assert ctrl.genes.max() < 8001 and len(ctrl.genes) == 222
+    # --tree cannot change a run on resume (a usage error of the job: exit 1).
+    assert main(["train", "--resume", str(run), "--tree", "paper"]) == 1
+
+
+def test_cli_tree_choices_are_the_package_trees() -> None:
+    from gflqr_cas.cli import train
+    from gflqr_cas.fuzzy import TREES
+
+    opt = next(p for p in train.params if p.name == "tree")
+    assert list(opt.type.choices) == list(TREES)  # type: ignore[attr-defined]
