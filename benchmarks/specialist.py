@@ -13,6 +13,11 @@ mirror image of a specialist is the specialist of the mirrored case, see
 :func:`gflqr_cas.search.mirror_classes`) and prints the bound over all 88 cases.
 ``--local-every N`` adds the memetic sweep to each specialist's GA (a tighter bound
 for the same generations); ``--first N`` stops after N of the picked cases.
+``--cma N`` trains each specialist with the CMA-ES stage of the default search
+instead (:func:`gflqr_cas.cmaes.cma_search`, N evaluations, odd-symmetric genome; a
+specialist's case costs one closed-loop run, so 40 specialists at N = 20,000 cost
+about what 20,000 evaluations of the generalist do). ``--tree fine`` bounds the
+``fine`` tree (:data:`gflqr_cas.fuzzy.TREES`) instead of the paper's.
 """
 
 from __future__ import annotations
@@ -26,7 +31,9 @@ import numpy as np
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
 from gflqr_cas.dynamics import build_system
-from gflqr_cas.fuzzy import TreeShape
+from gflqr_cas.cmaes import cma_search
+from gflqr_cas.fuzzy import tree_shape
+from gflqr_cas.genome import Genome
 from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.scenarios import training_cases
 from gflqr_cas.search import mirror_classes, representatives
@@ -43,11 +50,16 @@ def main() -> None:
     )
     ap.add_argument("--local-every", type=int, default=0, help="Memetic sweep every N gens.")
     ap.add_argument("--first", type=int, help="Only the first N picked cases.")
+    ap.add_argument("--cma", type=int, default=0, help="CMA-ES specialists, N evaluations.")
+    ap.add_argument("--tree", default="paper", help="Tree shape (gflqr_cas.fuzzy.TREES).")
+    ap.add_argument(
+        "--symmetry", default="odd", help="Genome of the CMA-ES specialists [odd]."
+    )
     args = ap.parse_args()
     system = build_system()
     cases = training_cases()
     base = compute_baseline(system, cases)
-    shape = TreeShape()
+    shape = tree_shape(args.tree)
     engine = ClosedLoop.gflqr(system, shape).engine()
     general = None
     if args.controller:
@@ -62,6 +74,22 @@ def main() -> None:
         t0 = time.perf_counter()
         one = replace(base, cost=base.cost[i : i + 1], log10_q=base.log10_q[i : i + 1])
         evaluate = Evaluator(system, shape, [cases[i]], one, engine=engine)
+        if args.cma:
+            genome = Genome(shape, args.symmetry)
+            found = cma_search(
+                lambda g, ev=evaluate, gn=genome: ev(gn.expand(g)),
+                genome.gene_cardinality,
+                evaluations=args.cma,
+                seed=i,
+            )
+            best.append(float(found.scores[0]))
+            print(
+                f"case {i:2d} {cases[i].label:<22} specialist {best[-1]:.4f}"
+                + (f"  controller {general[i]:.4f}" if general is not None else "")
+                + f"  ({time.perf_counter() - t0:.0f} s)",
+                flush=True,
+            )
+            continue
         settings = GASettings(
             pop_size=32,
             islands=4,

@@ -29,6 +29,13 @@ Score = Callable[[np.ndarray], np.ndarray]
 
 #: Steps a bound gene (an index into the fine bounds grid) tries around its value.
 BOUND_STEPS = (-10, -5, -2, -1, 1, 2, 5, 10)
+#: A consequent gene with more levels than this (the ``fine`` tree's 1,001) tries
+#: :data:`FINE_STEPS` around its value instead of every level.
+FINE_LEVELS = 64
+#: Steps of such a gene, and of a bound gene on a grid finer than the paper's.
+FINE_STEPS = (-100, -30, -10, -3, -1, 1, 3, 10, 30, 100)
+#: The paper's bound grid (81 points); a finer one steps by :data:`FINE_STEPS`.
+_PAPER_BOUND_GRID = 81
 
 
 def mirror_classes(
@@ -70,10 +77,16 @@ def representatives(lead: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def alternatives(value: int, card: int, is_bound: bool) -> list[int]:
-    """Values a local search tries for one gene: every level, or nearby grid points."""
-    if not is_bound:
+    """Values a local search tries for one gene: every level, or nearby grid points.
+
+    A consequent gene tries every other level; a bound gene, and a consequent gene of
+    more than :data:`FINE_LEVELS` levels, try the grid points a few steps away
+    (:data:`BOUND_STEPS` on the paper's bound grid, :data:`FINE_STEPS` on finer ones).
+    """
+    if not is_bound and card <= FINE_LEVELS:
         return [v for v in range(card) if v != value]
-    return sorted({min(max(value + s, 0), card - 1) for s in BOUND_STEPS} - {value})
+    steps = BOUND_STEPS if is_bound and card <= _PAPER_BOUND_GRID else FINE_STEPS
+    return sorted({min(max(value + s, 0), card - 1) for s in steps} - {value})
 
 
 def coordinate_sweep(

@@ -174,3 +174,13 @@ def test_cli_tree_choices_are_the_package_trees() -> None:
 
     opt = next(p for p in train.params if p.name == "tree")
     assert list(opt.type.choices) == list(TREES)  # type: ignore[attr-defined]
+
+
+def test_sweep_steps_on_fine_grids_and_every_level_on_the_papers() -> None:
+    from gflqr_cas.search import BOUND_STEPS, FINE_STEPS, alternatives
+
+    assert alternatives(3, 7, False) == [0, 1, 2, 4, 5, 6]
+    assert alternatives(40, 81, True) == sorted(40 + s for s in BOUND_STEPS)
+    assert alternatives(500, 1001, False) == sorted(500 + s for s in FINE_STEPS)
+    assert alternatives(4000, 8001, True) == sorted(4000 + s for s in FINE_STEPS)
+    assert alternatives(0, 1001, False) == [1, 3, 10, 30, 100]
