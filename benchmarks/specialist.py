@@ -30,8 +30,8 @@ import numpy as np
 
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
-from gflqr_cas.dynamics import build_system
 from gflqr_cas.cmaes import cma_search
+from gflqr_cas.dynamics import build_system
 from gflqr_cas.fuzzy import tree_shape
 from gflqr_cas.genome import Genome
 from gflqr_cas.loop import ClosedLoop

@@ -6,7 +6,9 @@ the wall time includes start-up, the engine build if not cached, and the baselin
 in ``<out>/<preset>-seed<k>``. Per seed it prints the score over the 88 cases, the
 cases below 1, the wall time, the chromosome evaluations, and where the best stopped
 moving: the first generation (and evaluation count) from which the best stayed within
-``--tol`` of its final value. Then the median over the seeds. The table is also
+``--tol`` of its final value (generation 0 includes the CMA-ES stage), the CMA-ES
+stage's own best, and the 15-minute load average when the seed ended (wall times
+are only comparable at equal load). Then the median over the seeds. The table is also
 written to ``<out>/<preset>-seeds.json``. Extra ``train`` options (``--config`` with a
 ``[train]`` table, ``--generations``) pass through.
 """
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import subprocess
 import sys
 import time
@@ -54,6 +57,9 @@ def run_seed(preset: str, seed: int, out: Path, extra: list[str], tol: float) ->
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.monotonic() - t0
+    # The 15-minute load average at the end: an honest label for a wall time measured
+    # on a machine that was not idle.
+    load = os.getloadavg()[2]
     if proc.returncode != 0:
         raise SystemExit(f"seed {seed} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -68,6 +74,9 @@ def run_seed(preset: str, seed: int, out: Path, extra: list[str], tol: float) ->
         "plateau_generation": gen,
         "plateau_evaluations": evals,
         "generations": summary["generation"],
+        "cma_score": summary.get("cma", {}).get("score"),
+        "cma_seconds": summary.get("cma", {}).get("seconds"),
+        "load15": round(load, 2),
         "run_dir": str(run_dir),
     }
 
@@ -84,7 +93,7 @@ def main() -> None:
     rows = []
     print(
         f"{'seed':>4} {'score':>7} {'<1':>6} {'wall s':>7} {'evals':>8} {'plateau gen':>11} "
-        f"{'at evals':>9}",
+        f"{'at evals':>9} {'CMA-ES':>7} {'load':>5}",
         flush=True,
     )
     for seed in parse_seeds(args.seeds):
@@ -93,7 +102,9 @@ def main() -> None:
         print(
             f"{seed:>4} {r['score']:7.4f} {r['cases_below_one']:>3}/{r['cases']:<2} "
             f"{r['wall_seconds']:7.0f} {r['evaluations']:>8} {r['plateau_generation']:>11} "
-            f"{r['plateau_evaluations']:>9}",
+            f"{r['plateau_evaluations']:>9} "
+            + (f"{r['cma_score']:7.4f}" if r["cma_score"] is not None else f"{'-':>7}")
+            + f" {r['load15']:5.2f}",
             flush=True,
         )
     med = {

@@ -9,19 +9,21 @@ from __future__ import annotations
 
 #: Preset name to the GASettings fields it sets (the others keep their defaults).
 PRESETS: dict[str, dict[str, int | str | bool]] = {
-    # The default run (docs/design.md, "Training search: what bought what"): the
-    # paper's island size on the odd-symmetric genome, scored on one case per mirror
-    # class (0.47 of the CPU time of 88 cases), and a coordinate-descent polish of the
-    # run's best when the GA crawls (not fed back into the islands). 300 generations:
-    # the measured seed-0 run of 700 had 0.9033 from generation 250 and ended at 0.9022
-    # (docs/design.md), so the last 400 generations bought 0.001 for 57 % of the time.
+    # The default run (docs/design.md, "Training search: what bought what"): a CMA-ES
+    # stage of 200,000 evaluations on the odd-symmetric genome (rounded to the grid),
+    # whose best chromosomes seed the paper's island GA at paper island size for 40
+    # generations, scored on one case per mirror class (0.47 of the CPU time of 88
+    # cases), with a coordinate-descent polish of the run's best when the GA crawls.
+    # The GA-only default of before (300 generations) ended at 0.903 on seed 0; CMA-ES
+    # reached 0.865 in 150,000 evaluations on the same seed (docs/design.md).
     "default": {
         "pop_size": 112,
         "islands": 4,
-        "generations": 300,
+        "generations": 40,
         "symmetry": "odd",
         "mirror_cases": True,
         "local_every": 5,
+        "cma_evaluations": 200000,
     },
     # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
     # baseline for the paper's arm ships with the package), and below 1 (better than
