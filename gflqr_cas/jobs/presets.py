@@ -32,12 +32,25 @@ PRESETS: dict[str, dict[str, int | str | bool]] = {
     # 250 generations for seeds 0 and 1), the 116-gene odd-symmetric one less so; 250
     # generations still gave 0.90, 0.91 and 0.997, hence 800 (see docs/design.md).
     "quick": {"pop_size": 24, "islands": 4, "generations": 800, "symmetry": "odd"},
+    # Beyond the paper, labelled as such: the default search on the ``fine`` tree
+    # (consequents and bounds on 1,001-level grids, gflqr_cas.fuzzy.TREES), which the
+    # CMA-ES stage can move almost continuously. Its relaxation reached 0.846 on seed 0
+    # in 60,000 evaluations, where the paper's tree is bounded near 0.82 (docs/design.md).
+    "fine": {
+        "pop_size": 112,
+        "islands": 4,
+        "generations": 20,
+        "symmetry": "odd",
+        "mirror_cases": True,
+        "local_every": 5,
+        "cma_evaluations": 300000,
+    },
     # The paper's run: 112 chromosomes, 4 populations, 1,500 generations, full tree.
     "paper": {"pop_size": 112, "islands": 4, "generations": 1500, "symmetry": "none"},
 }
 
 #: Presets that train another tree than the paper's (gflqr_cas.fuzzy.TREES).
-PRESET_TREES: dict[str, str] = {}
+PRESET_TREES: dict[str, str] = {"fine": "fine"}
 
 #: The preset used when neither ``--preset`` nor a ``[train]`` table names one.
 DEFAULT_PRESET = "default"
