@@ -1,4 +1,4 @@
-"""The shipped controller: loads against the shipped model and scores what its summary says."""
+"""The shipped controllers: each loads against the shipped model and scores what its summary says."""
 
 from __future__ import annotations
 
@@ -10,18 +10,33 @@ import pytest
 
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
+from gflqr_cas.dynamics import build_system
 from gflqr_cas.scenarios import training_cases
 from gflqr_cas.training import Evaluator
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
+#: Every shipped controller (``models/<name>.json`` with ``<name>_training_summary.json``
+#: and ``<name>_history.csv`` beside it).
+SHIPPED = ["gflqr_planar2dof"]
 
-def test_shipped_controller_scores_its_summary(system) -> None:
-    ctrl = load_controller(MODELS / "gflqr_planar2dof.json")
-    summary = json.loads((MODELS / "gflqr_planar2dof_training_summary.json").read_text())
+
+def test_every_controller_in_models_is_listed_here() -> None:
+    found = sorted(p.stem for p in MODELS.glob("gflqr_*.json") if "summary" not in p.stem)
+    assert found == sorted(SHIPPED)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_controller_scores_its_summary(name: str) -> None:
+    ctrl = load_controller(MODELS / f"{name}.json")
+    summary = json.loads((MODELS / f"{name}_training_summary.json").read_text())
+    assert (MODELS / f"{name}_history.csv").is_file()
     shipped = summary["shipped"]
+    assert shipped["controller"] == f"models/{name}.json"
+    # The arm and [sim] settings (rule, delay) it was trained for, from its own file.
+    system = build_system(ctrl.config)
     cases = training_cases()
-    base = compute_baseline(system, cases)  # the shipped table, by key
+    base = compute_baseline(system, cases)  # a shipped table, found by its key
     assert base.key == shipped["baseline_key"]
     ratios = Evaluator(system, ctrl.shape, cases, base).ratios(ctrl.genes)[0]
     # The summary is rounded through JSON; agreement to 1e-12 relative is the claim here
