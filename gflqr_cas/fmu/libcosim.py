@@ -225,7 +225,8 @@ def cosimulate_libcosim(
             else _start_values(controller, limit_names)
         )
     tq = np.array(torques) if torques else np.zeros((0, n))
-    return CoSimRun(status, len(torques), np.array(states), tq, run_cost(status, settler, torques, limits))
+    cost = run_cost(status, settler, torques, limits)
+    return CoSimRun(status, len(torques), np.array(states), tq, cost)
 
 
 def _require(path: str | Path, refs: dict[str, int], names: Sequence[str]) -> None:
