@@ -433,8 +433,9 @@ def export_fmu(controller: str, out_path: str, fmi_version: str, plant: bool) ->
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 @click.option(
     "--master",
-    type=click.Choice(["sequential", "jacobi"]),
-    help="Co-simulation master of the closed-loop check (default: the validator's).",
+    type=click.Choice(["sequential", "jacobi", "libcosim"]),
+    help="Co-simulation master of the closed-loop check (default: the validator's); "
+    "libcosim: the third-party parallel master (FMI 2, pip install 'gflqr-cas[masters]').",
 )
 def validate_fmu(fmu_path: str, as_json: bool, master: str | None) -> int:
     """fmpy validation, and for a controller FMU its closed loop on the training cases

@@ -29,10 +29,15 @@ from ..dynamics import System, build_system
 from ..errors import ToolchainError
 from ..loop import ClosedLoop, Status
 from ..scenarios import case_arrays, training_cases
+from . import libcosim
 from .build import export_plant_fmu, resolve_controller
 from .layout import FmuError, platform_dir, state_names
 from .master import MASTER_ORDERS, CoSimRun, MasterOrder, cosimulate, require_ok, setup
 from .slave import FmuSlave
+
+#: The masters :func:`check_fmu` runs the closed loops in: the toolkit's two orders, and
+#: libcosim (:mod:`gflqr_cas.fmu.libcosim`, parallel stepping, the optional extra).
+CHECK_MASTERS = (*MASTER_ORDERS, "libcosim")
 
 if TYPE_CHECKING:
     from ..artifacts import TrainedController
@@ -57,7 +62,8 @@ class FmuReport:
     steps; ``settling_mismatches`` counts cases whose status or number of steps
     differ; ``seconds`` are wall-clock times of each part. ``checked`` lists what
     was checked, in words; ``outcomes`` holds, per closed loop, each case's
-    ``(status, steps, J)``; ``master`` is the order the closed loops ran in.
+    ``(status, steps, J)``; ``master`` is the master the closed loops ran in (one of
+    :data:`CHECK_MASTERS`).
     """
 
     path: Path
@@ -65,7 +71,7 @@ class FmuReport:
     kind: str
     problems: list[str] = field(default_factory=list)
     n_cases: int = 0
-    master: MasterOrder = "sequential"
+    master: str = "sequential"
     checked: list[str] = field(default_factory=list)
     outcomes: dict[str, list[tuple[Status, int, float]]] = field(default_factory=dict)
     max_state_deviation: dict[str, float] = field(default_factory=dict)
@@ -96,7 +102,10 @@ class FmuReport:
         for k, runs in self.outcomes.items():
             settled = sum(r[0] == Status.SETTLED for r in runs)
             out[f"settled, {k}"] = f"{settled} of {len(runs)}"
-        if self.master == "jacobi" and self.outcomes:
+        if self.master == "libcosim" and self.outcomes:
+            runs = self.outcomes["libcosim"]
+            out["mean J, libcosim"] = float(np.mean([r[2] for r in runs]))
+        if self.master in ("jacobi", "libcosim") and self.outcomes:
             # The parallel order changes the loop (a one-sample delay): each case's outcome.
             name, runs = next(iter(self.outcomes.items()))
             for i, (status, steps, cost) in enumerate(runs):
@@ -223,7 +232,7 @@ def check_fmu(
     cases: Sequence[int] | None = None,
     plant_fmu: str | Path | None = None,
     tol: float = STATE_TOLERANCE,
-    master: MasterOrder = "sequential",
+    master: str = "sequential",
     reference: ReferenceFn | None = None,
 ) -> FmuReport:
     """Check an exported FMU and say what is wrong with it.
@@ -244,6 +253,13 @@ def check_fmu(
     and compared only with what ``reference(x0, xstar)`` returns, when given (the
     toolkit's engine with a one-sample delay is meant to be that callable).
 
+    ``master="libcosim"`` runs the closed loop with a plant FMU in libcosim instead
+    (:mod:`gflqr_cas.fmu.libcosim`: FMI 2 only, the ``libcosimpy`` package, extra
+    ``masters``): parallel stepping, so the toolkit's ``jacobi`` master must give the
+    same bits (a case passes with the same status, steps, states and torques, deviation
+    0.0) and the engine under ``delay_steps = 1`` the same outcomes, states within
+    ``tol``; the stop rule is the controller's own ``[sim]`` one.
+
     Parameters
     ----------
     path:
@@ -259,7 +275,7 @@ def check_fmu(
     tol:
         Largest accepted state deviation (rad, rad/s).
     master:
-        ``"sequential"`` (default) or ``"jacobi"``.
+        ``"sequential"`` (default), ``"jacobi"`` or ``"libcosim"``.
     reference:
         The reference of the closed loops (default: the engine; ``sequential`` only).
     """
@@ -269,8 +285,12 @@ def check_fmu(
     p = Path(path)
     if not p.is_file():
         raise FmuError(f"FMU '{p}' does not exist")
-    if master not in MASTER_ORDERS:
-        raise FmuError(f"master must be one of {MASTER_ORDERS}, got {master!r}")
+    if master not in CHECK_MASTERS:
+        raise FmuError(f"master must be one of {CHECK_MASTERS}, got {master!r}")
+    if master == "libcosim":
+        # What libcosim cannot run is said before anything slow.
+        libcosim.libcosimpy()
+        libcosim.require_fmi2(p)
     report = FmuReport(p, "?", "?", master=master)
     report.checked.append("fmpy's validate_fmu")
     with _timer(report, "fmpy.validate_fmu"):
@@ -302,7 +322,9 @@ def check_fmu(
                 raise FmuError("checking an FMU exported from step Functions needs their system")
             system = build_system(controller.config if controller is not None else None)
         _check_reference(unzip, resources / "reference.csv", report, system, tol)
-        if report.kind == "controller" and controller is not None:
+        if report.kind == "controller" and controller is not None and master == "libcosim":
+            _check_libcosim(p, report, system, controller, ctrl, cases, plant_fmu, tol)
+        elif report.kind == "controller" and controller is not None:
             _check_closed_loop(
                 unzip, report, system, controller, ctrl, cases, plant_fmu, tol, reference
             )
@@ -378,18 +400,12 @@ def _check_closed_loop(
     x0, xs = case_arrays(picked)
     report.n_cases = len(picked)
     sim = system.cfg.sim
-    order = report.master
+    order: MasterOrder = "jacobi" if report.master == "jacobi" else "sequential"
     if reference is None:
-        steps, values, _names, _res = resolve_controller(controller, system, ctrl, None)
-        # The parallel order applies each torque one sample late: its reference is the
-        # same loop with one more sample of delay (docs/conventions.md §9).
-        delay = sim.delay_steps + (order == "jacobi")
-        loop = ClosedLoop.from_steps(system, steps, replace(sim, delay_steps=delay))
-
-        def engine_run(x0: np.ndarray, xs: np.ndarray) -> Any:
-            return loop.engine().run(x0, xs, values, system.dyn.nominal_params, n_traj=len(x0))
-
-        reference = engine_run
+        # The FMU computes the torque at doStep and has no delay line of its own: the
+        # order makes the delay, none sequentially, one sample in parallel.
+        delay = int(order == "jacobi")
+        reference = _engine_reference(system, controller, ctrl, delay)
         against = "engine" if delay == 0 else f"engine with delay_steps = {delay}"
     else:
         against = "reference"
@@ -427,6 +443,73 @@ def _check_closed_loop(
             report.outcomes[name] = [(r.status, r.steps, r.cost) for r in runs]
             if ref is not None:
                 _compare(name, runs, ref, report, tol)
+
+
+def _engine_reference(
+    system: System,
+    controller: TrainedController | StepFunctions,
+    ctrl: np.ndarray | None,
+    delay: int,
+) -> ReferenceFn:
+    """The engine's rollouts of the FMU's law under the system's ``[sim]`` settings, with
+    ``delay`` samples of delay and zero torque before the first result (the start value
+    of the FMU's ``tau*`` outputs, what a parallel master applies first;
+    ``docs/conventions.md §9``)."""
+    steps, values, _names, _res = resolve_controller(controller, system, ctrl, None)
+    sim = replace(system.cfg.sim, delay_steps=delay, initial_torque=())
+    loop = ClosedLoop.from_steps(system, steps, sim)
+
+    def engine_run(x0: np.ndarray, xs: np.ndarray) -> Any:
+        return loop.engine().run(x0, xs, values, system.dyn.nominal_params, n_traj=len(x0))
+
+    return engine_run
+
+
+def _check_libcosim(
+    path: Path,
+    report: FmuReport,
+    system: System,
+    controller: TrainedController | StepFunctions,
+    ctrl: np.ndarray | None,
+    cases: Sequence[int] | None,
+    plant_fmu: str | Path | None,
+    tol: float,
+) -> None:
+    """The closed loop in libcosim against the toolkit's jacobi master and the engine."""
+    all_cases = training_cases(system.cfg.cases)
+    picked = [all_cases[i] for i in (range(len(all_cases)) if cases is None else cases)]
+    x0, xs = case_arrays(picked)
+    report.n_cases = len(picked)
+    sim = system.cfg.sim
+    with _timer(report, "engine with delay_steps = 1"):
+        ref = _engine_reference(system, controller, ctrl, 1)(x0, xs)
+    with contextlib.ExitStack() as stack:
+        if plant_fmu is None:
+            tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="gflqr-plant-"))
+            with _timer(report, "export plant FMU"):
+                plant_fmu = export_plant_fmu(system, Path(tmp) / "Plant.fmu", 2)
+        with _timer(report, "libcosim and the toolkit's jacobi master"):
+            got = libcosim.libcosim_cases(path, plant_fmu, x0, xs, sim)
+    rule = f"settling = {sim.settling}" + (
+        f", hold_time {sim.hold_time:g} s" if sim.settling == "hold" else ""
+    )
+    report.checked.append(
+        f"{len(picked)} closed-loop cases in libcosim (parallel stepping, {rule}) with a "
+        "plant FMU, against the toolkit's jacobi master and the engine with delay_steps = 1"
+    )
+    report.outcomes["libcosim"] = [(r.status, r.steps, r.cost) for r in got.runs]
+    name = "libcosim vs toolkit jacobi"
+    dx, dtau = got.max_deviation("states"), got.max_deviation("torques")
+    report.max_state_deviation[name] = dx
+    report.max_torque_deviation[name] = dtau
+    report.settling_mismatches[name] = got.mismatches
+    # The same two binaries in the same order: any difference at all is a fault.
+    if dx != 0.0 or dtau != 0.0 or got.mismatches:
+        report.problems.append(
+            f"{name}: {got.mismatches} cases end differently, largest state deviation "
+            f"{dx:.3g}, torque deviation {dtau:.3g} (expected bit-identical runs)"
+        )
+    _compare("libcosim vs engine with delay_steps = 1", got.runs, ref, report, tol)
 
 
 def validate_fmu(

@@ -36,8 +36,10 @@ class ValidationResult:
 def validate_fmu(path: str | Path, *, master: str | None = None) -> ValidationResult:
     """Validate an FMU with fmpy and co-simulate it against the toolkit.
 
-    ``master`` (``"sequential"`` or ``"jacobi"``) picks the co-simulation master; ``None``
-    keeps the validator's default.
+    ``master`` (``"sequential"``, ``"jacobi"`` or ``"libcosim"``) picks the co-simulation
+    master; ``None`` keeps the validator's default. ``"libcosim"`` runs the controller
+    with its plant in libcosim (:mod:`gflqr_cas.fmu.libcosim`) and fails unless the
+    toolkit's jacobi master gives the same bits.
     """
     from ..fmu import check_fmu
 
