@@ -285,10 +285,13 @@ def reference_csv(steps: StepFunctions, ctrl: np.ndarray, system: System) -> str
     controller's inputs), the target, and the torque and ``aux`` outputs the
     controller reads out after ``doStep(t_k, dt)``, held over ``[t_k, t_k+1)``.
     The last row is the state where the run stopped; its outputs are ``nan``.
+    The run is the sequential order's, without delay, whatever delay the settings
+    state (the FMU has no delay line: a master's order makes one), under their stop rule.
     """
     n = system.n
     x0, xs = _reference_case(system)
-    eng = ClosedLoop.from_steps(system, steps).engine(threads=1)
+    loop = ClosedLoop.from_steps(system, steps).with_sim(delay_steps=0)
+    eng = loop.engine(threads=1)
     res = eng.run(
         x0[None], xs[None], np.asarray(ctrl, float)[None], system.dyn.nominal_params[None], n_traj=1
     ).run(0)
