@@ -120,9 +120,7 @@ def test_a_hold_rule_delay_one_controller_runs_under_its_own_rule(
     both = (ref.status == Status.SETTLED) & (first.status == Status.SETTLED)
     assert np.any(both) and np.all(ref.steps[both] >= first.steps[both] + 60)
     # The toolkit's parallel order gives the same one-sample delay (not one more).
-    jacobi = fmu.check_fmu(
-        fmus["Hold2"], master="jacobi", cases=PICK[:3], plant_fmu=fmus["Plant2"]
-    )
+    jacobi = fmu.check_fmu(fmus["Hold2"], master="jacobi", cases=PICK[:3], plant_fmu=fmus["Plant2"])
     assert jacobi.ok, jacobi.problems
 
 
