@@ -11,8 +11,12 @@ One job a module:
     :class:`FmuSlave`: fmpy's ``FMU2Slave``/``FMU3Slave`` with status codes and messages.
 :mod:`~gflqr_cas.fmu.master`
     The co-simulation master, orders ``sequential`` and ``jacobi``: :func:`cosimulate`.
+:mod:`~gflqr_cas.fmu.libcosim`
+    The same closed loop in libcosim, a third-party parallel master (optional
+    ``libcosimpy``): :func:`cosimulate_libcosim`, :func:`libcosim_cases`.
 :mod:`~gflqr_cas.fmu.validate`
-    :func:`check_fmu` (a :class:`FmuReport`) and :func:`validate_fmu` (problems only).
+    :func:`check_fmu` (a :class:`FmuReport`; ``master="libcosim"`` too) and
+    :func:`validate_fmu` (problems only).
 
 Sequencing and the C side are described in ``export/README.md``.
 """
@@ -40,9 +44,11 @@ from .layout import (
     platform_dir,
     state_names,
 )
+from .libcosim import LibcosimCases, cosimulate_libcosim, libcosim_cases
 from .master import MASTER_ORDERS, CoSimRun, cosimulate, run_cost, setup
 from .slave import FmuSlave
 from .validate import (
+    CHECK_MASTERS,
     STATE_TOLERANCE,
     FmuReport,
     archive_paths,
@@ -54,6 +60,7 @@ from .validate import (
 )
 
 __all__ = [
+    "CHECK_MASTERS",
     "FMU_CFLAGS",
     "MASTER_ORDERS",
     "REFERENCE_START_DEG",
@@ -64,11 +71,13 @@ __all__ = [
     "FmuReport",
     "FmuSlave",
     "Layout",
+    "LibcosimCases",
     "Variable",
     "archive_paths",
     "check_fmu",
     "controller_layout",
     "cosimulate",
+    "cosimulate_libcosim",
     "deployment_settings",
     "export_controller_file",
     "export_dir",
@@ -76,6 +85,7 @@ __all__ = [
     "export_plant_fmu",
     "fmi_headers_dir",
     "fmu_law",
+    "libcosim_cases",
     "library_dependencies",
     "library_path",
     "plant_functions",
