@@ -161,9 +161,10 @@ def cosimulate_libcosim(
         Torque limits for ``J`` (default: the controller's ``tau*_max``, as ``start``
         or its model description sets them; none there: ``J`` is NaN).
     quiet:
-        Show only libcosim's fatal messages. FMI Library logs an "error" for every
-        independent ``time`` variable without a start value while loading, which FMI 2
-        requires; real failures still reach the result through libcosim's last error.
+        Show only libcosim's fatal messages. While loading each FMU, FMI Library logs
+        two "errors" that its independent ``time`` variable has no start value, which
+        FMI 2 does not allow it to have (the lines go with that variable removed); a
+        refused step still reaches the result through libcosim's last error.
 
     Returns
     -------
