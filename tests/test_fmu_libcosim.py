@@ -124,6 +124,26 @@ def test_a_hold_rule_delay_one_controller_runs_under_its_own_rule(
     assert jacobi.ok, jacobi.problems
 
 
+def test_a_refused_step_ends_as_in_the_toolkit_master(fmus: dict[str, Path], shipped: Any) -> None:
+    _ctrl, system = shipped
+    sim = system.cfg.sim
+    ctrl, plant = fmus["Ctrl2"], fmus["Plant2"]
+    # A rate of 1e300 makes the plant's first step non-finite: it discards the step.
+    x0, xs = np.array([0.0, 0.0, 1e300, 0.0]), np.array([1.0, 0.0, 0.0, 0.0])
+    got = libcosim.cosimulate_libcosim(ctrl, plant, x0, xs, sim)
+    with fmu.FmuSlave(ctrl) as c, fmu.FmuSlave(plant) as p:
+        ref = fmu.cosimulate(c, p, x0, xs, sim, order="jacobi")
+        # A NaN target is the controller's Error: both masters raise, naming the input.
+        with pytest.raises(fmu.FmuError, match="input theta1_ref = nan is not finite"):
+            fmu.cosimulate(c, p, np.zeros(4), np.array([np.nan, 0, 0, 0]), sim, order="jacobi")
+    assert (got.status, got.steps) == (ref.status, ref.steps) == (Status.NONFINITE, 1)
+    np.testing.assert_array_equal(got.states, ref.states)
+    np.testing.assert_array_equal(got.torques, ref.torques)
+    assert got.cost == ref.cost
+    with pytest.raises(fmu.FmuError, match=r"controller: .*input theta1_ref = nan is not finite"):
+        libcosim.cosimulate_libcosim(ctrl, plant, np.zeros(4), np.array([np.nan, 0, 0, 0]), sim)
+
+
 def test_variable_names_follow_the_joint_count(fmus: dict[str, Path], shipped: Any) -> None:
     _ctrl, system = shipped
     # A 3-joint case on the 2-joint FMUs: the names asked for are the 3-joint layout's.

@@ -113,14 +113,22 @@ def _start_values(path: str | Path, names: Sequence[str]) -> np.ndarray | None:
     return np.array([float(start[n]) for n in names])
 
 
-def _failed_status(message: str) -> Status:
-    """What a refused libcosim step means, from libcosim's message naming the instance.
+#: libcosim's message for a refused step: ``Simulation error: <instance>: <what>``.
+_STEP_ERROR = re.compile(r"Simulation error: (\S+): (.*)", re.S)
 
-    As in the toolkit master: a plant that refuses a step (its state became
-    non-finite) is :attr:`Status.NONFINITE`; a controller that discards one (its law
-    failed) :attr:`Status.CARE_FAILED`. libcosim cannot go on after either.
+
+def _refused(message: str) -> str:
+    """Which instance discarded a libcosim step (``CONTROLLER`` or ``PLANT``).
+
+    libcosim reports an FMU's Discard as "Step not complete" and cannot go on after it.
+    Anything else (an FMU's Error, e.g. a non-finite input, or libcosim's own failure)
+    raises :class:`FmuError` with libcosim's message, as the toolkit master raises on
+    an Error.
     """
-    return Status.NONFINITE if re.search(rf"\b{PLANT}\b", message) else Status.CARE_FAILED
+    m = _STEP_ERROR.match(message.strip())
+    if m and m[1] in (CONTROLLER, PLANT) and m[2].startswith("Step not complete"):
+        return m[1]
+    raise FmuError(f"libcosim: {message.strip() or 'a step failed without a message'}")
 
 
 def cosimulate_libcosim(
@@ -203,18 +211,29 @@ def cosimulate_libcosim(
     p_x = [pv[nm] for nm in names_x]
     p_tau = [pv[nm] for nm in names_tau]
 
+    c_tau = [cv[nm] for nm in names_tau]
+
     states = [np.asarray(x0, dtype=float).copy()]
     torques: list[np.ndarray] = []
+    # What the plant is given over the next step: the controller's last output, its
+    # start value before the first step.
+    held = _start_values(controller, names_tau)
     settler = Settler(xs, sim)
     status = settler.observe(states[-1])
     while status is None:
         if not ex.step():
-            status = _failed_status(lc.last_error())
-            break
-        states.append(np.array(obs.last_real_values(p, p_x), dtype=float))
-        # The plant's torque input as observed after the step is the one it applied
-        # over that step (the controller's output of the step before).
-        torques.append(np.array(obs.last_real_values(p, p_tau), dtype=float))
+            if _refused(lc.last_error()) == CONTROLLER:
+                status = Status.CARE_FAILED  # the law failed: its torque is not applied
+                break
+            # The plant refused a non-finite state: the toolkit master's NONFINITE step.
+            torques.append(np.zeros(n) if held is None else held)
+            states.append(np.full(2 * n, np.nan))
+        else:
+            states.append(np.array(obs.last_real_values(p, p_x), dtype=float))
+            # The plant's torque input as observed after the step is the one it applied
+            # over that step (the controller's output of the step before).
+            torques.append(np.array(obs.last_real_values(p, p_tau), dtype=float))
+            held = np.array(obs.last_real_values(c, c_tau), dtype=float)
         status = settler.observe(states[-1])
     limits = tau_max
     if limits is None:
