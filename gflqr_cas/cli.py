@@ -244,7 +244,8 @@ def baseline(no_pool: bool, no_cache: bool, **kw: Any) -> int:
 @_hold_option
 @model_options
 def train(out_dir: str | None, resume_dir: str | None, delay_text: str | None, **kw: Any) -> int:
-    """Train a GF-LQR tree with the island GA against per-case optimal LQR."""
+    """Train a GF-LQR tree against per-case optimal LQR: a CMA-ES stage, then the island
+    GA (the default preset), or the paper's GA alone (--preset paper)."""
     from .jobs.train import TrainRequest
     from .jobs.train import train as job
 
