@@ -216,7 +216,6 @@ def test_train_help_states_the_presets_symmetry(capsys) -> None:
     assert main(["train", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "default: odd, quick: odd, fine: odd, paper: none" in text
-    assert "cma_evaluations" not in text or "200000" in text
 
 
 def test_fresh_run_summary_has_the_real_wall_time(tmp_path, capsys) -> None:

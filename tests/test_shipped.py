@@ -1,4 +1,4 @@
-"""The shipped controllers: each loads against the shipped model and scores what its summary says."""
+"""The shipped controllers: each loads against the shipped model and scores its summary."""
 
 from __future__ import annotations
 
