@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -70,6 +71,23 @@ class _Archive:
         return np.array([g for _, g in rows], dtype=np.int64), np.array([s for s, _ in rows])
 
 
+class _Strategy:
+    """One CMA-ES instance of the race, restarted with a doubled population when it stops."""
+
+    def __init__(self, make: Callable[[int, int], Any], index: int, popsize: int) -> None:
+        self.make = make
+        self.index = index
+        self.restarts = 0
+        self.best = np.inf
+        self.es = make(index * 100 + 1, popsize)
+
+    def ask(self) -> np.ndarray:
+        if self.es.stop():
+            self.restarts += 1
+            self.es = self.make(self.index * 100 + self.restarts + 1, 2 * int(self.es.popsize))
+        return np.array(self.es.ask())
+
+
 def cma_search(
     evaluate: Callable[[np.ndarray], np.ndarray],
     cardinality: np.ndarray,
@@ -79,10 +97,16 @@ def cma_search(
     popsize: int = 0,
     sigma: float = 0.3,
     keep: int = 8,
+    strategies: int = 1,
     rank: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
     progress: Callable[[int, int, float], None] | None = None,
 ) -> CMAOutcome:
-    """Minimise ``evaluate`` over integer chromosomes with restarted CMA-ES.
+    """Minimise ``evaluate`` over integer chromosomes with raced, restarted CMA-ES.
+
+    ``strategies`` independent CMA-ES instances start together (their candidates
+    scored in one batch); the budget is cut into ``log2(strategies) + 1`` equal phases,
+    and after each phase the worse half of the instances (by their best score so far)
+    stops: successive halving, so that one unlucky start does not decide the run.
 
     Parameters
     ----------
@@ -93,16 +117,19 @@ def cma_search(
         Levels per gene.
     evaluations : int
         Budget: chromosomes scored in all (the last iteration may end past it by
-        less than one population).
+        less than one batch).
     seed : int
-        Seeds ``cma``'s sampler (restart ``r`` uses ``seed * 1000 + r + 1``): the
-        stage is a deterministic function of its arguments.
+        Seeds ``cma``'s samplers (instance ``i``'s restart ``r`` uses
+        ``seed * 1000 + 100 i + r + 1``): the stage is a deterministic function of its
+        arguments.
     popsize : int
-        Population of the first strategy; 0 for ``cma``'s default ``4 + 3 ln n``.
+        Population of each instance; 0 for ``cma``'s default ``4 + 3 ln n``.
     sigma : float
         Initial step size, as a fraction of each gene's range.
     keep : int
         Chromosomes returned.
+    strategies : int
+        Instances raced (a power of two; 1 = one restarted CMA-ES).
     rank : callable, optional
         ``rank(genes) -> (scores, ranking_values)``: CMA-ES ranks candidates by the
         second array (e.g. a smoothed cost) while the archive keeps the first.
@@ -115,26 +142,19 @@ def cma_search(
     """
     import cma
 
+    if strategies < 1 or strategies & (strategies - 1):
+        raise ValueError(f"strategies must be a power of two, got {strategies}")
     card = np.asarray(cardinality, dtype=np.int64)
     top = (card - 1).astype(float)
     integer = [int(i) for i in np.flatnonzero(card <= INTEGER_LEVELS)]
-    archive = _Archive(keep)
-    done = 0
-    restarts = 0
-    history: list[tuple[int, float]] = []
-    best = np.inf
-    pop = int(popsize)
 
-    def snap(x: np.ndarray) -> np.ndarray:
-        return np.clip(np.rint(x), 0, top).astype(np.int64)
-
-    while done < evaluations:
+    def make(offset: int, pop: int) -> Any:
         opts: dict[str, object] = {
             # Half a level beyond each end, so the end levels are as wide as the rest.
             "bounds": [list(-0.49 + 0 * top), list(top + 0.49)],
             "CMA_stds": list(np.maximum(top, 1.0)),
             "integer_variables": integer,
-            "seed": int(seed) * 1000 + restarts + 1,
+            "seed": int(seed) * 1000 + offset,
             # No output files and no printing: the job owns progress and outputs.
             "verbose": -9,
             "verb_log": 0,
@@ -142,29 +162,50 @@ def cma_search(
         }
         if pop:
             opts["popsize"] = pop
-        es = cma.CMAEvolutionStrategy(list(top / 2.0), float(sigma), opts)
-        pop = int(es.popsize)
-        while done < evaluations and not es.stop():
-            x = np.array(es.ask())
-            genes = snap(x)
-            if rank is None:
-                scores = np.asarray(evaluate(genes), dtype=float)
-                order = scores
-            else:
-                scores, order = (np.asarray(a, dtype=float) for a in rank(genes))
-            # A non-finite score (a run that could not finish) ranks last and is
-            # never kept.
-            ok = np.isfinite(scores)
-            order = np.where(ok & np.isfinite(order), order, np.inf)
-            es.tell(list(x), order.tolist())
-            archive.add(genes[ok], scores[ok])
-            done += len(genes)
-            if ok.any():
-                best = min(best, float(scores[ok].min()))
-            history.append((done, best))
-            if progress:
-                progress(min(done, evaluations), evaluations, best)
-        restarts += 1
-        pop *= 2
+        return cma.CMAEvolutionStrategy(list(top / 2.0), float(sigma), opts)
+
+    def snap(x: np.ndarray) -> np.ndarray:
+        return np.clip(np.rint(x), 0, top).astype(np.int64)
+
+    alive = [_Strategy(make, i, int(popsize)) for i in range(strategies)]
+    phases = strategies.bit_length()  # log2(strategies) + 1
+    archive = _Archive(keep)
+    done = 0
+    history: list[tuple[int, float]] = []
+    best = np.inf
+    while done < evaluations:
+        # Successive halving: phase k (log2 of the instances stopped so far) ends at
+        # (k + 1) / phases of the budget, and then the worse half stops.
+        k = strategies.bit_length() - len(alive).bit_length()
+        if len(alive) > 1 and done >= evaluations * (k + 1) // phases:
+            alive = sorted(alive, key=lambda st: (st.best, st.index))[: len(alive) // 2]
+            continue
+        xs = [st.ask() for st in alive]
+        x = np.concatenate(xs)
+        genes = snap(x)
+        if rank is None:
+            scores = np.asarray(evaluate(genes), dtype=float)
+            order = scores
+        else:
+            scores, order = (np.asarray(a, dtype=float) for a in rank(genes))
+        # A non-finite score (a run that could not finish) ranks last and is never kept.
+        ok = np.isfinite(scores)
+        order = np.where(ok & np.isfinite(order), order, np.inf)
+        pos = 0
+        for st, xi in zip(alive, xs, strict=True):
+            sl = slice(pos, pos + len(xi))
+            st.es.tell(list(xi), order[sl].tolist())
+            good = scores[sl][ok[sl]]
+            if good.size:
+                st.best = min(st.best, float(good.min()))
+            pos += len(xi)
+        archive.add(genes[ok], scores[ok])
+        done += len(genes)
+        if ok.any():
+            best = min(best, float(scores[ok].min()))
+        history.append((done, best))
+        if progress:
+            progress(min(done, evaluations), evaluations, best)
     genes, scores = archive.best()
-    return CMAOutcome(genes, scores, done, restarts - 1, history)
+    restarts = sum(st.restarts for st in alive)
+    return CMAOutcome(genes, scores, done, restarts, history)

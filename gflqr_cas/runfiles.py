@@ -34,7 +34,12 @@ _INT_COLUMNS = ("generation", "evaluations")
 
 #: GASettings fields added after checkpoints existed, with the value they had before:
 #: left out of a checkpoint's settings at that value, so older runs still resume.
-_LATER_FIELDS = {"cma_evaluations": 0, "cma_popsize": 0, "cma_smooth": False}
+_LATER_FIELDS = {
+    "cma_evaluations": 0,
+    "cma_popsize": 0,
+    "cma_smooth": False,
+    "cma_strategies": 1,
+}
 
 
 def ga_record(settings: GASettings) -> dict[str, Any]:

@@ -102,6 +102,8 @@ class GASettings:
     cma_evaluations: int = 0
     cma_popsize: int = 0
     cma_smooth: bool = False
+    # Independent CMA-ES instances raced by successive halving (a power of two).
+    cma_strategies: int = 1
 
     def __post_init__(self) -> None:
         check_symmetry(self.symmetry)
@@ -117,6 +119,9 @@ class GASettings:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+        s = self.cma_strategies
+        if not isinstance(s, int) or isinstance(s, bool) or s < 1 or s & (s - 1):
+            raise ValueError(f"cma_strategies must be a power of two, got {s!r}")
         if not isinstance(self.cma_smooth, bool):
             raise ValueError(f"cma_smooth must be true or false, got {self.cma_smooth!r}")
         if not self.local_stall >= 0:
@@ -412,6 +417,7 @@ class GeneticAlgorithm:
             seed=s.seed,
             popsize=s.cma_popsize,
             keep=2 * s.islands,
+            strategies=s.cma_strategies,
             rank=rank,
             progress=progress,
         )

@@ -184,3 +184,26 @@ def test_sweep_steps_on_fine_grids_and_every_level_on_the_papers() -> None:
     assert alternatives(500, 1001, False) == sorted(500 + s for s in FINE_STEPS)
     assert alternatives(4000, 8001, True) == sorted(4000 + s for s in FINE_STEPS)
     assert alternatives(0, 1001, False) == [1, 3, 10, 30, 100]
+
+
+def test_racing_halves_the_instances_and_keeps_the_best() -> None:
+    """Four instances, then two, then one: each phase a third of the budget."""
+    sizes: list[int] = []
+
+    def evaluate(g: np.ndarray) -> np.ndarray:
+        sizes.append(len(g))
+        return _coupled(g)
+
+    out = cma_search(evaluate, CARD, evaluations=3000, seed=6, strategies=4, popsize=10)
+    assert np.array_equal(out.genes[0], TARGET)
+    # Batches of 40, then 20, then 10 (until a restart doubles a population).
+    done = np.cumsum(sizes)
+    assert set(np.array(sizes)[done <= 1000]) == {40}
+    assert 20 in np.array(sizes)[(done > 1040) & (done <= 2000)]
+    assert np.array(sizes)[-1] in (10, 20, 40, 80)
+    # With one instance the race is the plain restarted CMA-ES of before.
+    a = cma_search(_coupled, CARD, evaluations=500, seed=1)
+    b = cma_search(_coupled, CARD, evaluations=500, seed=1, strategies=1)
+    assert a.history == b.history
+    with pytest.raises(ValueError, match="power of two"):
+        cma_search(_coupled, CARD, evaluations=10, seed=1, strategies=3)
