@@ -23,11 +23,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-__all__ = ["INTEGER_LEVELS", "CMAOutcome", "cma_search"]
+if TYPE_CHECKING:
+    from .training import GAState, GeneticAlgorithm
+
+__all__ = ["INTEGER_LEVELS", "CMAOutcome", "cma_search", "seed_islands"]
 
 #: Genes with at most this many levels are ``cma`` integer variables (a step-size floor).
 INTEGER_LEVELS = 64
@@ -209,3 +212,56 @@ def cma_search(
     genes, scores = archive.best()
     restarts = sum(st.restarts for st in alive)
     return CMAOutcome(genes, scores, done, restarts, history)
+
+
+def seed_islands(
+    ga: GeneticAlgorithm,
+    state: GAState,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> None:
+    """Run the CMA-ES stage of ``ga``'s settings and seed its islands with what it found.
+
+    The stage's best distinct chromosomes (two per island) are dealt round the islands,
+    each replacing an island's worst; the run's best follows. A pure function of the
+    settings (the samplers are seeded from ``settings.seed``), so a run killed during
+    the stage redoes it on resume and goes on exactly as if never stopped.
+    """
+    import time
+
+    s = ga.settings
+    t0 = time.monotonic()
+    rank = None
+    if s.cma_smooth:
+        with_smooth = getattr(ga._evaluate_full, "with_smooth", None)
+        if with_smooth is None:
+            raise ValueError("cma_smooth needs an Evaluator (its with_smooth scores)")
+
+        def rank(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return with_smooth(ga.genome.expand(g))
+
+    found = cma_search(
+        ga.evaluate,
+        ga.card,
+        evaluations=s.cma_evaluations,
+        seed=s.seed,
+        popsize=s.cma_popsize,
+        keep=2 * s.islands,
+        strategies=s.cma_strategies,
+        rank=rank,
+        progress=progress,
+    )
+    for k, (g, sc) in enumerate(zip(found.genes, found.scores, strict=True)):
+        isl = state.islands[k % len(state.islands)]
+        worst = int(np.argmax(isl.scores))
+        isl.genes[worst] = g
+        isl.scores[worst] = sc
+    state.evaluations += found.evaluations
+    state.cma_done = True
+    state.cma_evaluations = found.evaluations
+    state.cma_score = float(found.scores[0]) if len(found.scores) else float("inf")
+    state.cma_seconds = time.monotonic() - t0
+    state.seconds += state.cma_seconds
+    ga._update_best(state)
+    # Generation 0's row now describes the seeded islands.
+    state.history.pop()
+    ga._record(state)

@@ -18,12 +18,16 @@ Coordinate descent
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .fuzzy import TreeShape
 from .genome import gene_cardinality, n_genes
 from .scenarios import Case
+
+if TYPE_CHECKING:
+    from .baseline import Baseline
 
 Score = Callable[[np.ndarray], np.ndarray]
 
@@ -157,3 +161,35 @@ def local_search(
         if not best_score < before:
             break
     return best, best_score, history
+
+
+def seed_chromosomes(shape: TreeShape, baseline: Baseline, count: int) -> np.ndarray:
+    """Chromosomes that reproduce typical optimal static LQR weights (a warm start).
+
+    Each puts every Q-rule consequent at the middle level and centres the bounds on
+    a quantile of the per-case optimal ``log10 q``; the GA then learns where to depart
+    from constant weights. Bids start at zero.
+    """
+    from .fuzzy import TreeParams
+    from .genome import bid_level_values, bound_values, encode, q_level_values
+
+    grid = bound_values(shape)
+    out = []
+    quantiles = np.linspace(0.2, 0.8, max(count, 1))
+    for qt in quantiles[:count]:
+        centre = np.quantile(baseline.log10_q, qt, axis=0)
+        lo = np.clip(centre - 1.0, shape.log10_min, shape.log10_max)
+        hi = np.clip(centre + 1.0, shape.log10_min, shape.log10_max)
+        lo_g = grid[np.abs(grid[:, None] - lo[None, :]).argmin(axis=0)]
+        hi_g = grid[np.abs(grid[:, None] - hi[None, :]).argmin(axis=0)]
+        bid_levels = bid_level_values(shape)
+        q_levels = q_level_values(shape)
+        params = TreeParams(
+            bid_consequents=np.full(
+                (shape.n_joints, shape.bid_rules), bid_levels[len(bid_levels) // 2]
+            ),
+            q_consequents=np.full((shape.n_q, shape.q_rules), q_levels[len(q_levels) // 2]),
+            log10_bounds=np.stack([lo_g, hi_g], axis=1),
+        )
+        out.append(encode(shape, params))
+    return np.array(out, dtype=np.int64)

@@ -62,6 +62,7 @@ from .runfiles import (
 from .runfiles import dump_json as dump_json
 from .scenarios import Case
 from .search import coordinate_sweep, local_search
+from .search import seed_chromosomes as seed_chromosomes
 
 __all__ = ["Evaluator", "GASettings", "GAState", "GeneticAlgorithm", "local_search"]
 
@@ -386,56 +387,10 @@ class GeneticAlgorithm:
     def cma_stage(
         self, state: GAState, progress: Callable[[int, int, float], None] | None = None
     ) -> None:
-        """Run the CMA-ES stage and seed the islands with what it found.
+        """Run the CMA-ES stage and seed the islands (:func:`gflqr_cas.cmaes.seed_islands`)."""
+        from .cmaes import seed_islands
 
-        Its best distinct chromosomes are dealt round the islands, each replacing an
-        island's worst; the run's best follows. A pure function of the settings (the
-        stage's sampler is seeded from ``settings.seed``), so a run killed during the
-        stage redoes it on resume and goes on exactly as if never stopped.
-        """
-        import time
-
-        from .cmaes import cma_search
-
-        s = self.settings
-        t0 = time.monotonic()
-        score: Callable[[np.ndarray], Any] = self.evaluate
-        rank = None
-        if s.cma_smooth:
-            full = self._evaluate_full
-            with_smooth = getattr(full, "with_smooth", None)
-            if with_smooth is None:
-                raise ValueError("cma_smooth needs an Evaluator (its with_smooth scores)")
-
-            def rank(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                return with_smooth(self.genome.expand(g))
-
-        found = cma_search(
-            score,
-            self.card,
-            evaluations=s.cma_evaluations,
-            seed=s.seed,
-            popsize=s.cma_popsize,
-            keep=2 * s.islands,
-            strategies=s.cma_strategies,
-            rank=rank,
-            progress=progress,
-        )
-        for k, (g, sc) in enumerate(zip(found.genes, found.scores, strict=True)):
-            isl = state.islands[k % len(state.islands)]
-            worst = int(np.argmax(isl.scores))
-            isl.genes[worst] = g
-            isl.scores[worst] = sc
-        state.evaluations += found.evaluations
-        state.cma_done = True
-        state.cma_evaluations = found.evaluations
-        state.cma_score = float(found.scores[0]) if len(found.scores) else float("inf")
-        state.cma_seconds = time.monotonic() - t0
-        state.seconds += state.cma_seconds
-        self._update_best(state)
-        # Generation 0's row now describes the seeded islands.
-        state.history.pop()
-        self._record(state)
+        seed_islands(self, state, progress)
 
     @staticmethod
     def _update_best(state: GAState) -> None:
@@ -584,38 +539,6 @@ class TrainOutcome:
     state: GAState
     interrupted: bool
     seconds: float
-
-
-def seed_chromosomes(shape: TreeShape, baseline: Baseline, count: int) -> np.ndarray:
-    """Chromosomes that reproduce typical optimal static LQR weights (a warm start).
-
-    Each puts every Q-rule consequent at the middle level and centres the bounds on
-    a quantile of the per-case optimal ``log10 q``; the GA then learns where to depart
-    from constant weights. Bids start at zero.
-    """
-    from .fuzzy import TreeParams
-    from .genome import bid_level_values, bound_values, encode, q_level_values
-
-    grid = bound_values(shape)
-    out = []
-    quantiles = np.linspace(0.2, 0.8, max(count, 1))
-    for qt in quantiles[:count]:
-        centre = np.quantile(baseline.log10_q, qt, axis=0)
-        lo = np.clip(centre - 1.0, shape.log10_min, shape.log10_max)
-        hi = np.clip(centre + 1.0, shape.log10_min, shape.log10_max)
-        lo_g = grid[np.abs(grid[:, None] - lo[None, :]).argmin(axis=0)]
-        hi_g = grid[np.abs(grid[:, None] - hi[None, :]).argmin(axis=0)]
-        bid_levels = bid_level_values(shape)
-        q_levels = q_level_values(shape)
-        params = TreeParams(
-            bid_consequents=np.full(
-                (shape.n_joints, shape.bid_rules), bid_levels[len(bid_levels) // 2]
-            ),
-            q_consequents=np.full((shape.n_q, shape.q_rules), q_levels[len(q_levels) // 2]),
-            log10_bounds=np.stack([lo_g, hi_g], axis=1),
-        )
-        out.append(encode(shape, params))
-    return np.array(out, dtype=np.int64)
 
 
 def run_training(

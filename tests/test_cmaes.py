@@ -113,7 +113,8 @@ def test_stage_seeds_the_run_and_is_counted(cma_toml, tmp_path) -> None:
     # Generation 0 holds the 8 random/seeded chromosomes plus the stage's evaluations;
     # its best is no worse than the stage's (the stage's best is in the islands).
     assert int(rows[0]["evaluations"]) == 8 + cma["evaluations"]
-    assert float(rows[0]["best"]) <= cma["score"]
+    # (history.csv holds 10 significant digits)
+    assert float(rows[0]["best"]) <= cma["score"] * (1 + 1e-9)
     assert summary["score"] <= cma["score"] + 1e-12
     assert summary["evaluations"] == int(rows[-1]["evaluations"])
 
@@ -207,3 +208,13 @@ def test_racing_halves_the_instances_and_keeps_the_best() -> None:
     assert a.history == b.history
     with pytest.raises(ValueError, match="power of two"):
         cma_search(_coupled, CARD, evaluations=10, seed=1, strategies=3)
+
+
+def test_report_labels_a_tree_that_is_not_the_papers() -> None:
+    from gflqr_cas.fuzzy import TreeShape, tree_shape
+    from gflqr_cas.jobs.report import _tree_line
+
+    assert _tree_line(tree_shape("paper")) == []
+    assert "beyond the paper" in _tree_line(tree_shape("fine"))[0]
+    assert "1,001 levels" in _tree_line(tree_shape("fine"))[0]
+    assert _tree_line(TreeShape(q_mfs=5))[0].startswith("Tree: not the paper's")

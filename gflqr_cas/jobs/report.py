@@ -41,6 +41,28 @@ PER_CASE_COLUMNS = (
 _MD_KEYS = [c.name for c in PER_CASE_COLUMNS if c.name != "settled_gflqr"]
 
 
+def _tree_line(shape: Any) -> list[str]:
+    """A line saying the tree is not the paper's, when it is not (docs/conventions.md §6)."""
+    from ..fuzzy import TREES, TreeShape
+
+    for name, fields in TREES.items():
+        if shape == TreeShape(n_joints=shape.n_joints, **fields):
+            if name == "paper":
+                return []
+            return [
+                f"Tree: `{name}`, beyond the paper: the paper's rules and membership "
+                f"functions with consequents on {shape.n_q_levels:,} levels and bounds on "
+                f"a {shape.bound_grid:,}-point grid (docs/conventions.md §6).",
+                "",
+            ]
+    return [
+        "Tree: not the paper's: "
+        + ", ".join(f"{k} {v}" for k, v in vars(shape).items() if v is not None)
+        + ".",
+        "",
+    ]
+
+
 def per_case_table(system: Any, ctrl: Any, base: Any = None) -> tuple[list[dict[str, Any]], Any]:
     """J, J/J_LQR*, Ts and IACs of both controllers on every training case."""
     from ..baseline import compute_baseline
@@ -353,6 +375,7 @@ def report(
             else ""
         ),
         "",
+        *_tree_line(ctrl.shape),
         *_trained_for(system.cfg.sim, training),
         f"Reference: per-case optimal static LQR (LQR*), mean J_LQR* = {base.cost.mean():.4f}. "
         f"Baseline `{base.key}` is the table's cache key: a digest of the arm, the run "
