@@ -18,7 +18,12 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 
 #: Every shipped controller (``models/<name>.json`` with ``<name>_training_summary.json``
 #: and ``<name>_history.csv`` beside it).
-SHIPPED = ["gflqr_planar2dof", "gflqr_planar2dof_fine"]
+SHIPPED = [
+    "gflqr_planar2dof",
+    "gflqr_planar2dof_default",
+    "gflqr_planar2dof_fine",
+    "gflqr_planar2dof_hold_delay1",
+]
 
 
 def test_every_controller_in_models_is_listed_here() -> None:
