@@ -100,10 +100,10 @@ class BaselineSettings:
 class Baseline:
     """Optimal static LQR per case: ``log10 q*``, and its run's ``Ts``, IACs and ``J``."""
 
-    log10_q: np.ndarray  # (n_cases, 4)
+    log10_q: np.ndarray  # (n_cases, 2 n_joints)
     cost: np.ndarray
     ts: np.ndarray
-    iac: np.ndarray  # (n_cases, 2)
+    iac: np.ndarray  # (n_cases, n_joints)
     success: np.ndarray
     labels: list[str]
     settings: BaselineSettings
@@ -137,14 +137,17 @@ class Baseline:
         )
 
     def write_csv(self, path: str | Path) -> Path:
-        """The table as CSV: case, q1..q4, Ts, IAC1, IAC2, J, success."""
+        """The table as CSV: case, label, q1..q<2n>, Ts, IAC1..IAC<n>, J, success."""
         from .files import atomic_writer
 
         out = Path(path)
+        nq, nj = self.log10_q.shape[1], self.iac.shape[1]
         with atomic_writer(out, "w") as fh:
             w = csv.writer(fh)
             w.writerow(
-                ["case", "label", "q1", "q2", "q3", "q4", "Ts", "IAC1", "IAC2", "J", "success"]
+                ["case", "label", *(f"q{k}" for k in range(1, nq + 1)), "Ts"]
+                + [f"IAC{k}" for k in range(1, nj + 1)]
+                + ["J", "success"]
             )
             for i, label in enumerate(self.labels):
                 q = 10.0 ** self.log10_q[i]
@@ -154,8 +157,7 @@ class Baseline:
                         label,
                         *(f"{v:.6g}" for v in q),
                         f"{self.ts[i]:.4f}",
-                        f"{self.iac[i, 0]:.6g}",
-                        f"{self.iac[i, 1]:.6g}",
+                        *(f"{v:.6g}" for v in self.iac[i]),
                         f"{self.cost[i]:.6g}",
                         int(self.success[i]),
                     ]
@@ -164,16 +166,21 @@ class Baseline:
 
     def table(self) -> str:
         """Fixed-width text table for the terminal."""
+        nq, nj = self.log10_q.shape[1], self.iac.shape[1]
         lines = [
-            f"{'case':>4} {'target':<22} {'q1':>9} {'q2':>9} {'q3':>9} {'q4':>9} "
-            f"{'Ts':>6} {'IAC1':>9} {'IAC2':>9} {'J':>8}"
+            f"{'case':>4} {'target':<22} "
+            + " ".join(f"{f'q{k}':>9}" for k in range(1, nq + 1))
+            + f" {'Ts':>6} "
+            + " ".join(f"{f'IAC{k}':>9}" for k in range(1, nj + 1))
+            + f" {'J':>8}"
         ]
         for i, label in enumerate(self.labels):
             q = 10.0 ** self.log10_q[i]
             lines.append(
                 f"{i:>4} {label:<22} "
                 + " ".join(f"{v:9.3g}" for v in q)
-                + f" {self.ts[i]:6.3f} {self.iac[i, 0]:9.2f} {self.iac[i, 1]:9.2f}"
+                + f" {self.ts[i]:6.3f} "
+                + " ".join(f"{v:9.2f}" for v in self.iac[i])
                 + f" {self.cost[i]:8.4f}"
             )
         lines.append(
@@ -191,8 +198,12 @@ ALGORITHM_VERSION = 3
 SHIPPED = "data/baseline_planar2dof.json"
 #: Further shipped tables, each used only for its own key: the paper's arm under the
 #: deployment settings of docs/conventions.md §9 (hold rule and one-sample delay),
-#: half an hour to compute on two cores.
-SHIPPED_OTHERS = ("data/baseline_planar2dof_hold_delay1.json",)
+#: half an hour to compute on two cores; the 3-joint arm (models/planar3dof.toml) at
+#: its reduced budget (docs/design.md, "Three joints").
+SHIPPED_OTHERS = (
+    "data/baseline_planar2dof_hold_delay1.json",
+    "data/baseline_planar3dof.json",
+)
 
 
 def baseline_key(system: System, cases: list[Case], settings: BaselineSettings) -> str:
@@ -441,6 +452,23 @@ def _shipped_for(key: str) -> Baseline | None:
     return None
 
 
+def default_settings(system: System, cases: list[Case]) -> BaselineSettings:
+    """The optimiser budget of an arm's default baseline.
+
+    :class:`BaselineSettings`' defaults, unless a shipped table was computed for this
+    very arm, settings and cases at another budget (its key, recomputed from its own
+    settings, is its key): then that table's budget. The 3-joint arm's shipped table
+    (a reduced budget; docs/design.md, "Three joints") is so its default, and ``train``,
+    ``robustness`` and ``report`` use it without recomputing; the paper's arm's tables
+    are at the defaults, so nothing changes for it.
+    """
+    for name in (SHIPPED, *SHIPPED_OTHERS):
+        table = shipped_baseline(name)
+        if table is not None and table.key == baseline_key(system, cases, table.settings):
+            return table.settings
+    return BaselineSettings()
+
+
 def compute_baseline(
     system: System,
     cases: list[Case] | None = None,
@@ -454,10 +482,11 @@ def compute_baseline(
 
     From the on-disk cache when it is there, else from the table shipped with the
     package when its key matches (the paper's arm at the default settings), else computed
-    and cached. ``cache=False`` always recomputes.
+    and cached. ``cache=False`` always recomputes. ``settings`` ``None`` is the arm's
+    default budget (:func:`default_settings`).
     """
     cases = cases if cases is not None else training_cases(system.cfg.cases)
-    settings = settings or BaselineSettings()
+    settings = settings or default_settings(system, cases)
     key = baseline_key(system, cases, settings)
     path = cache_dir() / "baseline" / f"{key}.json"
     if cache and path.is_file():

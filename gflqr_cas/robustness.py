@@ -24,34 +24,29 @@ from .scenarios import Case, measurement_noise
 
 CONTROLLERS = ("gflqr", "lqr")
 
-COLUMNS = (
-    "case",
-    "draw",
-    "k_m1",
-    "k_m2",
-    "k_l1",
-    "k_l2",
-    "controller",
-    "status",
-    "steps",
-    "Ts",
-    "IAC1",
-    "IAC2",
-    "var1",
-    "var2",
-    "J",
-    "success",
-)
+def study_columns(n_joints: int = 2) -> tuple[str, ...]:
+    """A study's columns for an ``n_joints`` arm: scale factors, IAC and control
+    variance one per joint (``n_joints = 2``: :data:`COLUMNS`)."""
+    from .study_files import dtypes_for
+
+    return tuple(dtypes_for(n_joints))
 
 
-def draws_for_case(case_index: int, n_draws: int, spread: float, seed: int) -> np.ndarray:
-    """Plant scale factors ``(n_draws, 4)`` for one case: ``[k_m1, k_m2, k_l1, k_l2]``.
+#: The columns of a study of the paper's 2-joint arm.
+COLUMNS = study_columns(2)
+
+
+def draws_for_case(
+    case_index: int, n_draws: int, spread: float, seed: int, n_joints: int = 2
+) -> np.ndarray:
+    """Plant scale factors ``(n_draws, 2 n)`` for one case: ``[k_m1..k_mn, k_l1..k_ln]``.
 
     Seeded by ``(seed, case)``, so a case's draws never depend on chunking or on which
-    other cases are run, and both controllers get the same plants.
+    other cases are run, and both controllers get the same plants. For two joints
+    these are the draws of the first release (same generator call, same numbers).
     """
     rng = np.random.default_rng([seed, case_index])
-    return rng.uniform(1.0 - spread, 1.0 + spread, size=(n_draws, 4))
+    return rng.uniform(1.0 - spread, 1.0 + spread, size=(n_draws, 2 * n_joints))
 
 
 @dataclass(frozen=True)
@@ -75,24 +70,25 @@ def _rows(
     case: Case, first_draw: int, draws: np.ndarray, ctrl_id: int, res: BatchResult
 ) -> dict[str, np.ndarray]:
     n = len(draws)
-    return {
+    joints = range(draws.shape[1] // 2)
+    rows: dict[str, np.ndarray] = {
         "case": np.full(n, case.index, np.int32),
         "draw": np.arange(first_draw, first_draw + n, dtype=np.int32),
-        "k_m1": draws[:, 0],
-        "k_m2": draws[:, 1],
-        "k_l1": draws[:, 2],
-        "k_l2": draws[:, 3],
-        "controller": np.full(n, ctrl_id, np.int8),
-        "status": res.status.astype(np.int8),
-        "steps": res.steps.astype(np.int32),
-        "Ts": res.ts,
-        "IAC1": res.iac[:, 0],
-        "IAC2": res.iac[:, 1],
-        "var1": res.tau_var[:, 0],
-        "var2": res.tau_var[:, 1],
-        "J": res.cost,
-        "success": (res.status == Status.SETTLED),
     }
+    rows.update({f"k_m{j + 1}": draws[:, j] for j in joints})
+    rows.update({f"k_l{j + 1}": draws[:, len(joints) + j] for j in joints})
+    rows.update(
+        {
+            "controller": np.full(n, ctrl_id, np.int8),
+            "status": res.status.astype(np.int8),
+            "steps": res.steps.astype(np.int32),
+            "Ts": res.ts,
+        }
+    )
+    rows.update({f"IAC{j + 1}": res.iac[:, j] for j in joints})
+    rows.update({f"var{j + 1}": res.tau_var[:, j] for j in joints})
+    rows.update({"J": res.cost, "success": (res.status == Status.SETTLED)})
+    return rows
 
 
 def run_study(
@@ -109,7 +105,8 @@ def run_study(
     """Run (or resume) a study; returns the merged columns (read on first access).
 
     ``gflqr`` is the GF-LQR engine with its tree parameter vector; ``lqr`` the
-    static-LQR engine (``ctrl = q``) with the per-case optimal weights ``(n_cases, 4)``.
+    static-LQR engine (``ctrl = q``) with the per-case optimal weights ``(n_cases, 2 n)``;
+    the arm's joint count ``n`` is the engines' (``nplant = 2 n``).
     ``study`` is the id in the chunk names (:class:`gflqr_cas.rundir.StudyDirectory`
     gives one; by default a digest of ``settings``). Chunks are named, written and
     checked by :mod:`gflqr_cas.study_files`.
@@ -119,10 +116,12 @@ def run_study(
     chunk_dir = out_dir / "chunks"
     chunk_dir.mkdir(parents=True, exist_ok=True)
     sid = study or sf.study_id(settings)
-    sf.write_manifest(chunk_dir, sid, settings, [c.index for c in cases])
+    n_joints = gflqr[0].nplant // 2
+    sf.write_manifest(chunk_dir, sid, settings, [c.index for c in cases], n_joints)
     n = settings.draws_per_case
     by_index = {c.index: c for c in cases}
-    todo = sf.plan(sid, list(by_index), n, settings.chunk_draws)
+    todo = sf.plan(sid, list(by_index), n, settings.chunk_draws, n_joints)
+    columns = study_columns(n_joints)
     total = len(todo)
     done = 0
     for chunk in todo:
@@ -130,7 +129,7 @@ def run_study(
         path = chunk_dir / chunk.name
         # A chunk that is there but damaged is not finished: it is run again.
         if not sf.chunk_is_good(chunk_dir, chunk):
-            draws = draws_for_case(case.index, n, settings.spread, settings.seed)[lo:hi]
+            draws = draws_for_case(case.index, n, settings.spread, settings.seed, n_joints)[lo:hi]
             k = len(draws)
             cols: list[dict[str, np.ndarray]] = []
             for ctrl_id, (eng, params) in enumerate((gflqr, lqr)):
@@ -152,7 +151,7 @@ def run_study(
                     noise=noise,
                 )
                 cols.append(_rows(case, lo, draws, ctrl_id, res))
-            merged = {c: np.concatenate([part[c] for part in cols]) for c in COLUMNS}
+            merged = {c: np.concatenate([part[c] for part in cols]) for c in columns}
             sf.write_chunk(path, merged)
         done += 1
         if progress:
@@ -187,7 +186,14 @@ def _describe(values: np.ndarray) -> dict[str, float]:
 
 def statistics(table: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """Success rates (overall and per case) and, over runs both controllers finish,
-    the distributions of settling time, IAC and control variance per controller."""
+    the distributions of settling time, IAC and control variance per controller.
+
+    ``IAC`` and ``control_variance`` sum over the joints (``IAC1``, ``IAC2``, … as
+    many as the table has); ``n_joints`` is recorded.
+    """
+    n_joints = sum(1 for c in table if c.startswith("k_m"))
+    iacs = [f"IAC{j}" for j in range(1, n_joints + 1)]
+    variances = [f"var{j}" for j in range(1, n_joints + 1)]
     ctrl = table["controller"]
     stats: dict[str, Any] = {"success": {}, "success_per_case": {}, "both_finished": {}}
     cases = np.unique(table["case"])
@@ -209,14 +215,21 @@ def statistics(table: Mapping[str, np.ndarray]) -> dict[str, Any]:
     stats["n_both_finished"] = int(both.sum())
     for cid, name, order, idx in ((0, "gflqr", order_g, ig), (1, "lqr", order_l, il)):
         mask = ctrl == cid
-        sel = {c: table[c][mask][order][idx][both] for c in ("Ts", "IAC1", "IAC2", "var1", "var2")}
+        sel = {c: table[c][mask][order][idx][both] for c in ("Ts", *iacs, *variances)}
+        # Summed joint by joint in order, so two joints give the first release's numbers.
+        total_iac, total_var = sel[iacs[0]], sel[variances[0]]
+        for c in iacs[1:]:
+            total_iac = total_iac + sel[c]
+        for c in variances[1:]:
+            total_var = total_var + sel[c]
         stats["both_finished"][name] = {
             "Ts": _describe(sel["Ts"]),
-            "IAC": _describe(sel["IAC1"] + sel["IAC2"]),
-            "IAC1": _describe(sel["IAC1"]),
-            "IAC2": _describe(sel["IAC2"]),
-            "control_variance": _describe(sel["var1"] + sel["var2"]),
+            "IAC": _describe(total_iac),
+            **{c: _describe(sel[c]) for c in iacs},
+            "control_variance": _describe(total_var),
         }
+    if n_joints != 2:
+        stats["n_joints"] = n_joints
     return stats
 
 
@@ -228,20 +241,23 @@ def format_statistics(stats: dict[str, Any]) -> str:
         ours, paper = 100 * stats["success"][name], 100 * PAPER_SUCCESS[name]
         lines.append(f"  {name:<6} {ours:7.2f} %   (paper: {paper:.1f} %)")
     lines.append(f"runs both finish: {stats['n_both_finished']} of {stats['n_pairs']} paired draws")
-    head = f"  {'metric':<18}{'ctrl':<7}" + "".join(
+    n_joints = int(stats.get("n_joints", 2))
+    iac_sum = "+".join(f"IAC{j}" for j in range(1, n_joints + 1))
+    width = max(18, len(iac_sum) + 9)  # 18 for two joints
+    head = f"  {'metric':<{width}}{'ctrl':<7}" + "".join(
         f"{h:>11}" for h in ("mean", "p05", "p25", "median", "p75", "p95")
     )
     lines.append(head)
     for metric, label in (
         ("Ts", "Ts [s]"),
-        ("IAC", "IAC1+IAC2 [N m s]"),
+        ("IAC", f"{iac_sum} [N m s]"),
         ("control_variance", "var [N² m²]"),
     ):
         for name in CONTROLLERS:
             d = stats["both_finished"][name][metric]
             if d.get("n", 0) == 0:
-                lines.append(f"  {label:<18}{name:<7}{'(none)':>11}")
+                lines.append(f"  {label:<{width}}{name:<7}{'(none)':>11}")
                 continue
             vals = [d["mean"], d["p05"], d["p25"], d["p50"], d["p75"], d["p95"]]
-            lines.append(f"  {label:<18}{name:<7}" + "".join(f"{v:11.4g}" for v in vals))
+            lines.append(f"  {label:<{width}}{name:<7}" + "".join(f"{v:11.4g}" for v in vals))
     return "\n".join(lines)

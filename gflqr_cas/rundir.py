@@ -163,7 +163,13 @@ def read_baseline(path: Path) -> Baseline:
         ) from exc
     n = len(base.cost)
     shapes = (base.log10_q.shape, base.ts.shape, base.iac.shape, base.success.shape)
-    if shapes != ((n, 4), (n,), (n, 2), (n,)) or len(base.labels) != n:
+    # One IAC per joint, two weights (angle, rate) per joint, at least two joints.
+    joints = base.iac.shape[1] if base.iac.ndim == 2 else 0
+    if (
+        joints < 2
+        or shapes != ((n, 2 * joints), (n,), (n, joints), (n,))
+        or len(base.labels) != n
+    ):
         raise ArtifactError(f"{where} has inconsistent table sizes")
     if not (np.all(np.isfinite(base.cost)) and np.all(base.cost > 0)):
         raise ArtifactError(f"{where} has costs that are not finite and positive")

@@ -35,18 +35,29 @@ RUNS = "runs.npz"
 RUNS_META = "runs.json"
 SCHEMA = "gflqr-cas/robustness-chunks"
 
-#: The stored dtype of every column (what a chunk must hold).
-_I32, _I8, _F64 = np.dtype(np.int32), np.dtype(np.int8), np.dtype(np.float64)
-DTYPES: dict[str, np.dtype[Any]] = {
-    "case": _I32,
-    "draw": _I32,
-    **{c: _F64 for c in ("k_m1", "k_m2", "k_l1", "k_l2")},
-    "controller": _I8,
-    "status": _I8,
-    "steps": _I32,
-    **{c: _F64 for c in ("Ts", "IAC1", "IAC2", "var1", "var2", "J")},
-    "success": np.dtype(np.bool_),
-}
+#: The stored dtype of every column of a study of an ``n``-joint arm (what a chunk must
+#: hold): the plant's scale factors, IAC and control variance are one column per joint.
+def dtypes_for(n_joints: int = 2) -> dict[str, np.dtype[Any]]:
+    """Column name to dtype for an ``n_joints`` arm (``n_joints = 2``: :data:`DTYPES`)."""
+    _I32, _I8, _F64 = np.dtype(np.int32), np.dtype(np.int8), np.dtype(np.float64)
+    joints = range(1, n_joints + 1)
+    return {
+        "case": _I32,
+        "draw": _I32,
+        **{c: _F64 for c in (*(f"k_m{i}" for i in joints), *(f"k_l{i}" for i in joints))},
+        "controller": _I8,
+        "status": _I8,
+        "steps": _I32,
+        **{
+            c: _F64
+            for c in ("Ts", *(f"IAC{i}" for i in joints), *(f"var{i}" for i in joints), "J")
+        },
+        "success": np.dtype(np.bool_),
+    }
+
+
+#: The columns of the paper's 2-joint arm (a manifest without ``n_joints``).
+DTYPES: dict[str, np.dtype[Any]] = dtypes_for(2)
 COLUMNS = tuple(DTYPES)
 _NAME = re.compile(
     r"^(?P<study>[0-9a-f]{12})_case(?P<case>\d{3})_draws(?P<lo>\d{7})-(?P<hi>\d{7})\.npz$"
@@ -72,6 +83,7 @@ class Chunk:
     lo: int
     hi: int
     name: str
+    n_joints: int = 2
 
     @property
     def rows(self) -> int:
@@ -80,25 +92,41 @@ class Chunk:
 
 
 def plan(
-    study: str, case_indices: Sequence[int], draws_per_case: int, chunk_draws: int
+    study: str,
+    case_indices: Sequence[int],
+    draws_per_case: int,
+    chunk_draws: int,
+    n_joints: int = 2,
 ) -> list[Chunk]:
     """Every chunk a study needs, in merge order (case by case, draws ascending)."""
     out = []
     for case in case_indices:
         for lo in range(0, draws_per_case, chunk_draws):
             hi = min(lo + chunk_draws, draws_per_case)
-            out.append(Chunk(case, lo, hi, chunk_name(study, case, lo, hi)))
+            out.append(Chunk(case, lo, hi, chunk_name(study, case, lo, hi), n_joints))
     return out
 
 
-def write_manifest(chunk_dir: Path, study: str, settings: Any, case_indices: Sequence[int]) -> None:
-    """Record what the study needs (or check that an existing manifest says the same)."""
-    record = {
+def write_manifest(
+    chunk_dir: Path,
+    study: str,
+    settings: Any,
+    case_indices: Sequence[int],
+    n_joints: int = 2,
+) -> None:
+    """Record what the study needs (or check that an existing manifest says the same).
+
+    ``n_joints`` is recorded only for an arm other than the paper's two joints, so a
+    2-joint manifest is the one written before arms of more joints existed.
+    """
+    record: dict[str, Any] = {
         "schema": SCHEMA,
         "study": study,
         "settings": asdict(settings),
         "cases": [int(c) for c in case_indices],
     }
+    if n_joints != 2:
+        record["n_joints"] = int(n_joints)
     path = chunk_dir / MANIFEST
     if path.exists():
         old = read_manifest(chunk_dir)
@@ -140,13 +168,29 @@ def planned_chunks(chunk_dir: Path) -> tuple[dict[str, Any], list[Chunk]]:
     """The manifest and the chunks it needs."""
     m = read_manifest(chunk_dir)
     s = m["settings"]
-    return m, plan(m["study"], m["cases"], s["draws_per_case"], s["chunk_draws"])
+    n = manifest_joints(m, chunk_dir)
+    return m, plan(m["study"], m["cases"], s["draws_per_case"], s["chunk_draws"], n)
+
+
+def manifest_joints(manifest: dict[str, Any], chunk_dir: Path) -> int:
+    """The arm's joint count a manifest records (2 when it names none)."""
+    n = manifest.get("n_joints", 2)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+        raise ArtifactError(
+            f"study manifest '{chunk_dir / MANIFEST}': n_joints must be an integer >= 2, "
+            f"got {n!r}"
+        )
+    return n
 
 
 def write_chunk(path: Path, columns: Mapping[str, np.ndarray]) -> None:
-    """Write one chunk atomically (:mod:`gflqr_cas.files`), each column in its dtype."""
+    """Write one chunk atomically (:mod:`gflqr_cas.files`), each column in its dtype.
+
+    The joint count is read off the columns (one ``k_m<i>`` per joint).
+    """
+    dtypes = dtypes_for(sum(1 for c in columns if c.startswith("k_m")))
     with atomic_writer(path, "wb") as fh:
-        np.savez(fh, **{c: np.asarray(columns[c], DTYPES[c]) for c in COLUMNS})  # type: ignore[arg-type]
+        np.savez(fh, **{c: np.asarray(columns[c], t) for c, t in dtypes.items()})  # type: ignore[arg-type]
 
 
 def _header(zf: zipfile.ZipFile, member: str) -> tuple[tuple[int, ...], np.dtype[Any]]:
@@ -163,17 +207,18 @@ def check_chunk(chunk_dir: Path, chunk: Chunk) -> None:
     """Refuse a chunk file whose columns, dtypes, row count or case/draw values are wrong."""
     path = chunk_dir / chunk.name
     where = f"robustness chunk '{path}'"
+    dtypes = dtypes_for(chunk.n_joints)
     try:
         with zipfile.ZipFile(path) as zf:
             members = {i.filename: i for i in zf.infolist()}
-            if set(members) != {c + ".npy" for c in COLUMNS}:
+            if set(members) != {c + ".npy" for c in dtypes}:
                 raise ArtifactError(f"{where} does not hold the study's columns")
-            for c in COLUMNS:
+            for c, want in dtypes.items():
                 shape, dtype = _header(zf, c + ".npy")
-                if shape != (chunk.rows,) or dtype != DTYPES[c]:
+                if shape != (chunk.rows,) or dtype != want:
                     raise ArtifactError(
                         f"{where}: column '{c}' is {dtype}{list(shape)}, "
-                        f"not {DTYPES[c]}[{chunk.rows}]"
+                        f"not {want}[{chunk.rows}]"
                     )
                 if math.prod(shape) * dtype.itemsize > members[c + ".npy"].file_size:
                     raise ArtifactError(f"{where}: column '{c}' is truncated")
@@ -218,11 +263,15 @@ class StudyTable(Mapping[str, np.ndarray]):
     """The study's columns, each read on first access (from ``runs.npz`` or the chunks).
 
     ``missing`` names the expected chunk files that are absent; ``complete`` is
-    whether there are none.
+    whether there are none; ``n_joints`` the arm's joint count (its columns).
     """
 
-    def __init__(self, source: Path | list[Path], missing: list[str], n_chunks: int) -> None:
+    def __init__(
+        self, source: Path | list[Path], missing: list[str], n_chunks: int, n_joints: int = 2
+    ) -> None:
         self._source = source
+        self.n_joints = n_joints
+        self._dtypes = dtypes_for(n_joints)
         self._cache: dict[str, np.ndarray] = {}
         self.missing = missing
         self.n_chunks = n_chunks
@@ -233,7 +282,7 @@ class StudyTable(Mapping[str, np.ndarray]):
         return not self.missing
 
     def __getitem__(self, key: str) -> np.ndarray:
-        if key not in DTYPES:
+        if key not in self._dtypes:
             raise KeyError(key)
         if key not in self._cache:
             try:
@@ -245,16 +294,17 @@ class StudyTable(Mapping[str, np.ndarray]):
                     for p in self._source:
                         with np.load(p, allow_pickle=False) as npz:
                             parts.append(npz[key])
-                    self._cache[key] = np.concatenate(parts) if parts else np.zeros(0, DTYPES[key])
+                    empty = np.zeros(0, self._dtypes[key])
+                    self._cache[key] = np.concatenate(parts) if parts else empty
             except (zipfile.BadZipFile, OSError, ValueError, KeyError, zlib.error) as exc:
                 raise ArtifactError(f"study data '{self._source}' is damaged: {exc}") from exc
         return self._cache[key]
 
     def __iter__(self) -> Iterator[str]:
-        return iter(COLUMNS)
+        return iter(self._dtypes)
 
     def __len__(self) -> int:
-        return len(COLUMNS)
+        return len(self._dtypes)
 
 
 def _runs_record(manifest: dict[str, Any], chunks: list[Chunk]) -> dict[str, Any]:
@@ -289,8 +339,9 @@ def merge(out_dir: Path) -> StudyTable:
     if missing:
         raise ArtifactError(_missing_message(out_dir, missing, len(chunks)))
     record = _runs_record(manifest, chunks)
+    n = manifest_joints(manifest, chunk_dir)
     if _runs_current(out_dir, record):
-        return StudyTable(out_dir / RUNS, [], len(chunks))
+        return StudyTable(out_dir / RUNS, [], len(chunks), n)
     for c in chunks:
         check_chunk(chunk_dir, c)
     total = record["rows"]
@@ -299,8 +350,7 @@ def merge(out_dir: Path) -> StudyTable:
         atomic_writer(out_dir / RUNS, "wb") as fh,
         zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED, allowZip64=True) as zf,
     ):
-        for col in COLUMNS:
-            dtype = DTYPES[col]
+        for col, dtype in dtypes_for(n).items():
             with zf.open(col + ".npy", "w", force_zip64=big) as member:
                 header = {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False}
                 np.lib.format.write_array_header_2_0(member, {**header, "shape": (total,)})
@@ -308,7 +358,7 @@ def merge(out_dir: Path) -> StudyTable:
                     with np.load(chunk_dir / c.name, allow_pickle=False) as npz:
                         member.write(np.ascontiguousarray(npz[col], dtype).tobytes())
     atomic_write_json(out_dir / RUNS_META, record)
-    return StudyTable(out_dir / RUNS, [], len(chunks))
+    return StudyTable(out_dir / RUNS, [], len(chunks), n)
 
 
 def _missing_message(out_dir: Path, missing: list[str], n: int) -> str:
@@ -335,9 +385,10 @@ def read_study(out_dir: Path, *, allow_incomplete: bool = False) -> StudyTable:
     missing = [c.name for c in chunks if not (chunk_dir / c.name).is_file()]
     if missing and not allow_incomplete:
         raise ArtifactError(_missing_message(out_dir, missing, len(chunks)))
+    n = manifest_joints(manifest, chunk_dir)
     if not missing and _runs_current(out_dir, _runs_record(manifest, chunks)):
-        return StudyTable(out_dir / RUNS, [], len(chunks))
+        return StudyTable(out_dir / RUNS, [], len(chunks), n)
     present = [c for c in chunks if c.name not in set(missing)]
     for c in present:
         check_chunk(chunk_dir, c)
-    return StudyTable([chunk_dir / c.name for c in present], missing, len(chunks))
+    return StudyTable([chunk_dir / c.name for c in present], missing, len(chunks), n)

@@ -272,9 +272,11 @@ def _build(spec: _Spec, system: System, path: Path, compiler: str | None) -> Pat
 
 
 def _reference_case(system: System) -> tuple[np.ndarray, np.ndarray]:
+    """The reference trajectory's case: the paper's angles, further joints at 0°."""
     n = system.n
-    x0 = np.r_[np.radians(REFERENCE_START_DEG), np.zeros(n)]
-    xs = np.r_[np.radians(REFERENCE_TARGET_DEG), np.zeros(n)]
+    rest = [0.0] * (n - len(REFERENCE_START_DEG))
+    x0 = np.r_[np.radians([*REFERENCE_START_DEG, *rest]), np.zeros(n)]
+    xs = np.r_[np.radians([*REFERENCE_TARGET_DEG, *rest]), np.zeros(n)]
     return x0, xs
 
 

@@ -12,17 +12,22 @@ from ..tables import Column, write_table
 from .common import FloatSeq, build, model_config
 from .progress import BarFactory, no_bars
 
-#: Columns of ``baseline.csv`` (a run's, and ``baseline --csv``).
-BASELINE_COLUMNS = (
-    Column("case", int),
-    Column("label", str),
-    *(Column(f"q{i}", float, ".6g") for i in range(1, 5)),
-    Column("Ts", float, ".4f"),
-    Column("IAC1", float, ".6g"),
-    Column("IAC2", float, ".6g"),
-    Column("J", float, ".6g"),
-    Column("success", bool),
-)
+
+def baseline_columns(n_joints: int = 2) -> tuple[Column, ...]:
+    """Columns of ``baseline.csv`` for an ``n_joints`` arm: ``q1..q<2n>``, ``IAC1..IAC<n>``."""
+    return (
+        Column("case", int),
+        Column("label", str),
+        *(Column(f"q{i}", float, ".6g") for i in range(1, 2 * n_joints + 1)),
+        Column("Ts", float, ".4f"),
+        *(Column(f"IAC{i}", float, ".6g") for i in range(1, n_joints + 1)),
+        Column("J", float, ".6g"),
+        Column("success", bool),
+    )
+
+
+#: Columns of ``baseline.csv`` (a run's, and ``baseline --csv``) for the paper's arm.
+BASELINE_COLUMNS = baseline_columns(2)
 
 
 def sim_from_flags(
@@ -67,20 +72,16 @@ def baseline_rows(base: Any) -> list[dict[str, Any]]:
         q = 10.0 ** base.log10_q[i]
         row: dict[str, Any] = {"case": i, "label": label}
         row.update({f"q{k + 1}": float(v) for k, v in enumerate(q)})
-        row.update(
-            Ts=float(base.ts[i]),
-            IAC1=float(base.iac[i, 0]),
-            IAC2=float(base.iac[i, 1]),
-            J=float(base.cost[i]),
-            success=bool(base.success[i]),
-        )
+        row["Ts"] = float(base.ts[i])
+        row.update({f"IAC{k + 1}": float(v) for k, v in enumerate(base.iac[i])})
+        row.update(J=float(base.cost[i]), success=bool(base.success[i]))
         rows.append(row)
     return rows
 
 
 def write_baseline_csv(base: Any, path: str | Path) -> Path:
-    """``baseline.csv``: case, label, q1..q4, Ts, IAC1, IAC2, J, success."""
-    return write_table(path, BASELINE_COLUMNS, baseline_rows(base))
+    """``baseline.csv``: case, label, q1..q<2n>, Ts, IAC1..IAC<n>, J, success."""
+    return write_table(path, baseline_columns(base.iac.shape[1]), baseline_rows(base))
 
 
 def computed_baseline(
@@ -147,7 +148,7 @@ def baseline(
     over the ``[sim]`` table (docs/conventions.md §9): the table is optimised under
     them and cached under its own key, which hashes every setting that is not a default.
     """
-    from ..baseline import BaselineSettings
+    from ..baseline import default_settings
     from ..files import check_output_path
     from ..scenarios import training_cases
 
@@ -162,16 +163,19 @@ def baseline(
     }
     if seed is not None and seed < 0:
         raise ConfigError(f"--seed must be a non-negative integer, got {seed}")
-    try:
-        settings = replace(
-            BaselineSettings(), pool=pool, **{k: v for k, v in given.items() if v is not None}
-        )
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
     cfg = model_config(config_path, urdf, gravity, tau_max)
     cfg = replace(cfg, sim=sim_from_flags(cfg.sim, delay_steps, settling, hold_time))
     system = build(cfg)
     cases = training_cases(system.cfg.cases)
+    # Options given override the arm's default budget (the shipped 3-joint table's own).
+    try:
+        settings = replace(
+            default_settings(system, cases),
+            pool=pool,
+            **{k: v for k, v in given.items() if v is not None},
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     base = computed_baseline(system, cases, settings, cache=cache, bars=bars)
     if out is not None:
         write_baseline_csv(base, out)

@@ -45,8 +45,27 @@ class Comparison(NamedTuple):
     lqr_full: Any
 
 
+def comparison_case(cases: list[Any]) -> Any:
+    """The single case of the comparison figure: the paper's (180°, 0°) → (90°, 45°).
+
+    For an arm of more joints the paper's angles are taken with the further joints at
+    0°; when that case is not in the set (the 3-joint set has no 45° elbow target), the
+    case from the same start whose target is nearest to it (degrees, Euclidean; ties
+    by case order), so the figure still shows a long move of the first joints.
+    """
+    n = len(cases[0].start)
+    start, target = (np.radians([*v, *[0.0] * (n - 2)]) for v in COMPARISON_CASE)
+    same_start = [c for c in cases if np.allclose(c.start, start)] or list(cases)
+    for c in same_start:
+        if np.allclose(c.target, target):
+            return c
+    return min(same_start, key=lambda c: float(np.linalg.norm(c.target - target)))
+
+
 def comparison_runs(system: Any, ctrl: Any, base: Any, cases: list[Any]) -> Comparison:
     """The paper's single case, (180°, 0°) → (90°, 45°): GF-LQR and its optimal LQR.
+
+    (:func:`comparison_case` names the case for an arm of more joints.)
 
     Each controller runs twice: under the stop rule (its ``Ts`` and ``J``) and on to
     the end of the horizon, so a figure can show whether the arm stays settled. The
@@ -56,8 +75,7 @@ def comparison_runs(system: Any, ctrl: Any, base: Any, cases: list[Any]) -> Comp
     """
     from ..loop import ClosedLoop
 
-    start, target = (np.radians(v) for v in COMPARISON_CASE)
-    case = next(c for c in cases if np.allclose(c.start, start) and np.allclose(c.target, target))
+    case = comparison_case(cases)
     ones = system.dyn.nominal_params
     q = 10.0 ** base.log10_q[case.index]
     laws = ((ClosedLoop.gflqr(system, ctrl.shape), ctrl.vector), (ClosedLoop.static_q(system), q))

@@ -22,27 +22,60 @@ from ..tables import Column, write_table
 from .common import controller_and_system, input_dir, output_dir
 from .figures import check_study_dir, figures
 
-#: Columns of the per-case table (``per_case.csv`` beside the report, and its Markdown).
-PER_CASE_COLUMNS = (
-    Column("case", int),
-    Column("label", str),
-    Column("J_gflqr", float, ".10g"),
-    Column("J_lqr", float, ".10g"),
-    Column("ratio", float, ".10g"),
-    Column("Ts_gflqr", float, ".10g"),
-    Column("Ts_lqr", float, ".10g"),
-    Column("IAC1_gflqr", float, ".10g"),
-    Column("IAC2_gflqr", float, ".10g"),
-    Column("IAC1_lqr", float, ".10g"),
-    Column("IAC2_lqr", float, ".10g"),
-    Column("settled_gflqr", bool),
-)
 
-_MD_KEYS = [c.name for c in PER_CASE_COLUMNS if c.name != "settled_gflqr"]
+def per_case_columns(n_joints: int = 2) -> tuple[Column, ...]:
+    """Columns of the per-case table (``per_case.csv`` and its Markdown): one IAC per
+    joint and controller (``n_joints = 2``: :data:`PER_CASE_COLUMNS`)."""
+    joints = range(1, n_joints + 1)
+    return (
+        Column("case", int),
+        Column("label", str),
+        Column("J_gflqr", float, ".10g"),
+        Column("J_lqr", float, ".10g"),
+        Column("ratio", float, ".10g"),
+        Column("Ts_gflqr", float, ".10g"),
+        Column("Ts_lqr", float, ".10g"),
+        *(Column(f"IAC{j}_gflqr", float, ".10g") for j in joints),
+        *(Column(f"IAC{j}_lqr", float, ".10g") for j in joints),
+        Column("settled_gflqr", bool),
+    )
+
+
+#: Columns of the per-case table of the paper's 2-joint arm.
+PER_CASE_COLUMNS = per_case_columns(2)
+
+
+def _md_keys(n_joints: int) -> list[str]:
+    return [c.name for c in per_case_columns(n_joints) if c.name != "settled_gflqr"]
+
+
+def _comparison_title(system: Any) -> str:
+    """``(180°, 0°) → (90°, 45°)``: the comparison figure's case, one angle per joint."""
+    from ..scenarios import training_cases
+    from .figures import comparison_case
+
+    case = comparison_case(training_cases(system.cfg.cases))
+    start, target = (", ".join(f"{np.degrees(v):g}°" for v in a) for a in (case.start, case.target))
+    return f"({start}) → ({target})"
+
+
+def _cost_terms(n_joints: int) -> str:
+    """``IAC1/τ1max + IAC2/τ2max`` (one term per joint)."""
+    return " + ".join(f"IAC{j}/τ{j}max" for j in range(1, n_joints + 1))
+
+
+def _mirror_pair(n_joints: int) -> str:
+    """``(0,0)→(a,b) and (180,0)→(180−a,−b)`` for two joints, one angle per joint."""
+    zeros = ",".join(["0"] * (n_joints - 1))
+    names = "abcdefgh"[:n_joints]
+    return (
+        f"(0,{zeros})→({','.join(names)}) and (180,{zeros})→"
+        f"(180−{names[0]},{','.join('−' + v for v in names[1:])})"
+    )
 
 
 def per_case_table(system: Any, ctrl: Any, base: Any = None) -> tuple[list[dict[str, Any]], Any]:
-    """J, J/J_LQR*, Ts and IACs of both controllers on every training case."""
+    """J, J/J_LQR*, Ts and IACs (one per joint) of both controllers on every training case."""
     from ..baseline import compute_baseline
     from ..loop import ClosedLoop
     from ..scenarios import case_arrays, training_cases
@@ -50,25 +83,24 @@ def per_case_table(system: Any, ctrl: Any, base: Any = None) -> tuple[list[dict[
     cases = training_cases(system.cfg.cases)
     base = base if base is not None else compute_baseline(system, cases)
     x0, xs = case_arrays(cases)
-    g = ClosedLoop.gflqr(system, ctrl.shape).engine().run(x0, xs, ctrl.vector, np.ones(4))
+    eng = ClosedLoop.gflqr(system, ctrl.shape).engine()
+    g = eng.run(x0, xs, ctrl.vector, np.ones(eng.nplant))
+    joints = range(system.n)
     rows = []
     for i, c in enumerate(cases):
-        rows.append(
-            {
-                "case": i,
-                "label": c.label,
-                "J_gflqr": float(g.cost[i]),
-                "J_lqr": float(base.cost[i]),
-                "ratio": float(g.cost[i] / base.cost[i]),
-                "Ts_gflqr": float(g.ts[i]),
-                "Ts_lqr": float(base.ts[i]),
-                "IAC1_gflqr": float(g.iac[i, 0]),
-                "IAC2_gflqr": float(g.iac[i, 1]),
-                "IAC1_lqr": float(base.iac[i, 0]),
-                "IAC2_lqr": float(base.iac[i, 1]),
-                "settled_gflqr": bool(g.success[i]),
-            }
-        )
+        row: dict[str, Any] = {
+            "case": i,
+            "label": c.label,
+            "J_gflqr": float(g.cost[i]),
+            "J_lqr": float(base.cost[i]),
+            "ratio": float(g.cost[i] / base.cost[i]),
+            "Ts_gflqr": float(g.ts[i]),
+            "Ts_lqr": float(base.ts[i]),
+        }
+        row.update({f"IAC{j + 1}_gflqr": float(g.iac[i, j]) for j in joints})
+        row.update({f"IAC{j + 1}_lqr": float(base.iac[i, j]) for j in joints})
+        row["settled_gflqr"] = bool(g.success[i])
+        rows.append(row)
     return rows, base
 
 
@@ -164,10 +196,8 @@ UNITS = {
     "ratio": "J / J_LQR* [-]",
     "Ts_gflqr": "Ts GF-LQR [s]",
     "Ts_lqr": "Ts LQR* [s]",
-    "IAC1_gflqr": "IAC1 GF-LQR [N·m·s]",
-    "IAC2_gflqr": "IAC2 GF-LQR [N·m·s]",
-    "IAC1_lqr": "IAC1 LQR* [N·m·s]",
-    "IAC2_lqr": "IAC2 LQR* [N·m·s]",
+    **{f"IAC{j}_gflqr": f"IAC{j} GF-LQR [N·m·s]" for j in range(1, 10)},
+    **{f"IAC{j}_lqr": f"IAC{j} LQR* [N·m·s]" for j in range(1, 10)},
 }
 
 
@@ -373,7 +403,7 @@ def report(
     for name, title in (
         ("history", "Training history"),
         ("surfaces", "FIS control surfaces"),
-        ("comparison", "Single case (180°, 0°) → (90°, 45°)"),
+        ("comparison", f"Single case {_comparison_title(system)}"),
         ("robustness", "Robustness"),
     ):
         if name in figs:
@@ -389,17 +419,17 @@ def report(
     md += [
         "## Per case",
         "",
-        "J = Ts + IAC1/τ1max + IAC2/τ2max (docs/conventions.md §2) is in seconds. The "
-        "cases come in mirror-image pairs, (0,0)→(a,b) and (180,0)→(180−a,−b): for the "
+        f"J = Ts + {_cost_terms(system.n)} (docs/conventions.md §2) is in seconds. The "
+        f"cases come in mirror-image pairs, {_mirror_pair(system.n)}: for the "
         "arm in space the dynamics and a mirror-symmetric tree treat both alike "
         "(docs/conventions.md §3), so their rows agree to rounding; they are not "
         "duplicates of one run.",
         "",
-        md_table(rows, _MD_KEYS),
+        md_table(rows, _md_keys(system.n)),
         "",
     ]
     text = "\n".join(md)
-    write_table(csv_path, PER_CASE_COLUMNS, rows)
+    write_table(csv_path, per_case_columns(system.n), rows)
     atomic_write_text(paths["report.md"], text)
     atomic_write_text(paths["report.html"], render_html(text, figs))
     return paths["report.md"], paths["report.html"]

@@ -337,7 +337,7 @@ def _baseline(
 
     Optimised under ``system.cfg.sim`` (the condition's settings), saved as ``name``.
     """
-    from ..baseline import BaselineSettings
+    from ..baseline import default_settings
 
     # A run keeps its own baseline: resuming scores children against the same J_LQR*
     # as the checkpointed parents, even if the default baseline changed meanwhile.
@@ -349,7 +349,7 @@ def _baseline(
             )
         echo(f"baseline: the run's own ({run.path / (name + '.json')})")
     else:
-        settings = BaselineSettings()
+        settings = default_settings(system, cases)
         if baseline_generations is not None:
             settings = replace(settings, generations=baseline_generations)
         base = computed_baseline(

@@ -15,12 +15,16 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
-STATE_LABELS = (
-    (r"$\theta_1$", "deg"),
-    (r"$\theta_2$", "deg"),
-    (r"$\dot\theta_1$", "deg/s"),
-    (r"$\dot\theta_2$", "deg/s"),
-)
+def state_labels(n_joints: int = 2) -> tuple[tuple[str, str], ...]:
+    """Axis label and unit of each state ``[θ1..θn, θ̇1..θ̇n]`` of an ``n_joints`` arm."""
+    joints = range(1, n_joints + 1)
+    return (
+        *((f"$\\theta_{j}$", "deg") for j in joints),
+        *((f"$\\dot\\theta_{j}$", "deg/s") for j in joints),
+    )
+
+
+STATE_LABELS = state_labels(2)
 
 
 def compressed_time_axis(ax: Any, t_break: float, t_end: float, share: float = 0.3) -> None:

@@ -16,14 +16,22 @@ from .common import FloatArray
 
 _ROBUST_NAMES = {0: "GF-LQR", 1: "optimal LQR"}
 
-#: (column, axis label, unit for the legend's median)
-_METRICS = (
-    ("Ts", "settling time $T_s$ [s]", "s"),
-    ("IAC1", r"$IAC_1 = \sum |\tau_1|\,dt$ [N m s]", "N m s"),
-    ("IAC2", r"$IAC_2 = \sum |\tau_2|\,dt$ [N m s]", "N m s"),
-    ("var1", r"control variance var($\tau_1$) [N$^2$ m$^2$]", "N² m²"),
-    ("var2", r"control variance var($\tau_2$) [N$^2$ m$^2$]", "N² m²"),
-)
+def metrics_for(n_joints: int = 2) -> tuple[tuple[str, str, str], ...]:
+    """``(column, axis label, unit for the legend's median)`` of each histogram:
+    settling time, then IAC and control variance of every joint."""
+    joints = range(1, n_joints + 1)
+    return (
+        ("Ts", "settling time $T_s$ [s]", "s"),
+        *((f"IAC{j}", f"$IAC_{j} = \\sum |\\tau_{j}|\\,dt$ [N m s]", "N m s") for j in joints),
+        *(
+            (f"var{j}", f"control variance var($\\tau_{j}$) [N$^2$ m$^2$]", "N² m²")
+            for j in joints
+        ),
+    )
+
+
+#: The histograms of the paper's 2-joint arm.
+_METRICS = metrics_for(2)
 
 #: Histogram axes end at this quantile of the values drawn (the rest is counted).
 CLIP_QUANTILE = 0.995
@@ -102,11 +110,24 @@ def _robust_groups(
     metrics: dict[str, dict[str, FloatArray]] = {}
     for name, cols in src.items():
         metrics[name] = {}
-        for k, _label, _unit in _METRICS:
+        for k, _label, _unit in metrics_for(_joint_count(table)):
             col = _metric_column(cols, k)
             if col is not None:
                 metrics[name][k] = col[both]
     return metrics, rates, n_paired, int(both.sum())
+
+
+def _joint_count(table: Mapping[str, Any]) -> int:
+    """Joints of the runs in ``table`` (either layout of :func:`plot_robustness`)."""
+    tables = [table] if "controller" in table else [dict(c) for c in table.values()]
+    for cols in tables:
+        n = sum(1 for c in cols if c.startswith("IAC") and c[3:].isdigit())
+        if n:
+            return n
+        for wide in ("iac", "IAC"):
+            if wide in cols:
+                return int(np.asarray(cols[wide]).shape[-1])
+    return 2
 
 
 def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "") -> Path:
@@ -121,6 +142,8 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
         ``(case, draw)``), or one mapping per controller, label to columns
         ``Ts``, ``IAC1``, ``IAC2``, ``var1``, ``var2`` (or ``iac``/``tau_var`` of
         shape ``(n, 2)``) and optional ``success``, the same runs in the same order.
+        An arm of more joints has one ``IAC<i>``/``var<i>`` per joint (and one
+        panel each); the paper's success rates are marked only for two joints.
     path : str or pathlib.Path
         Output image.
     title : str
@@ -139,10 +162,18 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
     the :data:`CLIP_QUANTILE` quantile of its values; the panel counts what is cut.
     """
     metrics, rates, n_paired, n_both = _robust_groups(table)
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
+    n_joints = _joint_count(table)
+    panels = metrics_for(n_joints)
+    # Two joints: the first release's 2 x 3 figure; more: one column per two panels.
+    ncols = max(3, -(-(len(panels) + 1) // 2))
+    fig, axes = plt.subplots(2, ncols, figsize=(13 * ncols / 3, 7.5))
     flat = list(axes.flat)
+    for ax in flat[len(panels) + 1 :]:
+        ax.set_visible(False)
+    # The paper's rates are for its 2-joint arm: not marked beside another arm's.
+    paper_rates = _PAPER_SUCCESS_DRAWN if n_joints == 2 else {}
     colours = ("tab:blue", "tab:orange", "tab:green", "tab:red")
-    for ax, (k, label, unit) in zip(flat, _METRICS, strict=False):
+    for ax, (k, label, unit) in zip(flat, panels, strict=False):
         data = {name: m[k] for name, m in metrics.items() if k in m}
         allv = np.concatenate([v[np.isfinite(v)] for v in data.values()]) if data else np.array([])
         if allv.size == 0:
@@ -187,13 +218,13 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
         ax.grid(alpha=0.3)
         if data and allv.size:
             ax.legend(fontsize=8, loc="best")
-    ax = flat[len(_METRICS)]
+    ax = flat[len(panels)]
     names = list(rates)
     pct = [100.0 * rates[n] for n in names]
     # The paper's rate goes in the tick label and as a dashed mark: a text beside the
     # mark sat on the bar whenever the two rates were close.
     ticks = [
-        f"{n}\n(paper {100.0 * _PAPER_SUCCESS_DRAWN[n]:.1f} %)" if n in _PAPER_SUCCESS_DRAWN else n
+        f"{n}\n(paper {100.0 * paper_rates[n]:.1f} %)" if n in paper_rates else n
         for n in names
     ]
     bars = ax.bar(ticks, pct, color=colours[: len(names)], alpha=0.7)
@@ -210,8 +241,8 @@ def plot_robustness(table: Mapping[str, Any], path: str | Path, title: str = "")
         )
     marked = False
     for b, name in zip(bars, names, strict=True):
-        if name in _PAPER_SUCCESS_DRAWN:
-            y = 100.0 * _PAPER_SUCCESS_DRAWN[name]
+        if name in paper_rates:
+            y = 100.0 * paper_rates[name]
             x0, w = b.get_x(), b.get_width()
             ax.hlines(
                 y,

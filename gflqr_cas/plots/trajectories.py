@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike
 
 from ..loop import RolloutResult
 from . import common
-from .common import STATE_LABELS, compressed_time_axis
+from .common import compressed_time_axis, state_labels
 
 
 def plot_trajectories(
@@ -34,15 +34,16 @@ def plot_trajectories(
     ----------
     runs : mapping of str to RolloutResult
         Label (e.g. "GF-LQR", "optimal LQR") to a run with its trajectory kept.
-    xstar : numpy.ndarray, shape (4,)
-        Target state (rad, rad/s), drawn as dashed lines.
+    xstar : numpy.ndarray, shape (2 n,)
+        Target state (rad, rad/s) of an ``n``-joint arm, drawn as dashed lines; one
+        column of panels per joint (angle, rate, torque).
     dt : float
         Control period (s), to put time on the x axis.
     path : str or pathlib.Path
         Output image (PNG, SVG or PDF by extension).
     title : str
         Figure title.
-    tau_max : array_like, shape (2,), optional
+    tau_max : array_like, shape (n,), optional
         Torque limits (N m), drawn as dotted lines on the torque axes.
     settled : mapping of str to float, optional
         Label of a run in ``runs`` to the time its stop rule fired (s): a vertical
@@ -58,8 +59,11 @@ def plot_trajectories(
     pathlib.Path
         ``path``.
     """
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
-    state_axes = [axes[0, 0], axes[0, 1], axes[1, 0], axes[1, 1]]
+    n = len(np.asarray(xstar)) // 2
+    fig, axes = plt.subplots(3, n, figsize=(5.5 * n, 8.5), sharex=True, squeeze=False)
+    # Row 0 the angles, row 1 the rates, row 2 the torques; one column per joint.
+    state_axes = [axes[0, j] for j in range(n)] + [axes[1, j] for j in range(n)]
+    labels = state_labels(n)
     t_end = 0.0
     colour: dict[str, Any] = {}
     for label, run in runs.items():
@@ -84,7 +88,7 @@ def plot_trajectories(
         for i, ax in enumerate(state_axes):
             ax.plot(ts, np.degrees(states[k, i]), "o", ms=4, color=colour[label])
     for i, ax in enumerate(state_axes):
-        name, unit = STATE_LABELS[i]
+        name, unit = labels[i]
         target = np.degrees(xstar[i])
         ax.axhline(target, color="k", ls="--", lw=0.8, label="target")
         if tol is not None:
@@ -92,7 +96,7 @@ def plot_trajectories(
             ax.axhspan(target - band, target + band, color="k", alpha=0.08, lw=0)
         ax.set_ylabel(f"{name} [{unit}]")
         ax.grid(alpha=0.3)
-    for j in range(2):
+    for j in range(n):
         if tau_max is not None:
             lim = float(np.asarray(tau_max, dtype=np.float64)[j])
             for sign in (-1.0, 1.0):
@@ -109,7 +113,7 @@ def plot_trajectories(
     if t_break is not None and t_end > t_break:
         for ax in axes.flat:
             compressed_time_axis(ax, t_break, t_end)
-        for j in range(2):
+        for j in range(n):
             axes[2, j].set_xlabel(f"time [s] (axis compressed after {t_break:g} s, shaded)")
     axes[0, 0].legend(loc="best", fontsize=8)
     if tau_max is not None:
@@ -146,13 +150,13 @@ def plot_comparison(
         The two runs of the same case under the stop rule (their ``Ts`` and ``J``
         label the curves; the paper's case is start ``(180°, 0°)``, target
         ``(90°, 45°)``).
-    xstar : array_like, shape (4,)
+    xstar : array_like, shape (2 n,)
         Target state (rad, rad/s).
     dt : float
         Control period (s).
     path : str or pathlib.Path
         Output image.
-    tau_max : array_like, shape (2,), optional
+    tau_max : array_like, shape (n,), optional
         Torque limits (N m), drawn as dotted lines.
     full : (RolloutResult, RolloutResult), optional
         The same two controllers run past their stop to the end of the horizon
@@ -170,11 +174,12 @@ def plot_comparison(
     xs = np.asarray(xstar, dtype=np.float64)
     if gflqr_run.states is None:
         raise ValueError("run 'GF-LQR' was simulated without keeping its trajectory")
-    start = np.degrees(gflqr_run.states[0, :2])
-    target = np.degrees(xs[:2])
+    n = len(xs) // 2
+    start = np.degrees(gflqr_run.states[0, :n])
+    target = np.degrees(xs[:n])
     title = (
-        f"Start ({start[0]:g}°, {start[1]:g}°) → target ({target[0]:g}°, {target[1]:g}°): "
-        "GF-LQR vs optimal static LQR"
+        f"Start ({', '.join(f'{v:g}°' for v in start)}) → "
+        f"target ({', '.join(f'{v:g}°' for v in target)}): GF-LQR vs optimal static LQR"
     )
     labels = (_run_label("GF-LQR", gflqr_run), _run_label("optimal LQR", lqr_run))
     if full is None:
