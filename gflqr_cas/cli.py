@@ -99,7 +99,7 @@ _model_options = [
         "A URDF without effort limits needs --tau-max.",
     ),
     click.option("--gravity", help="Gravity vector gx,gy,gz in m/s^2 (default 0,0,0: space)."),
-    click.option("--tau-max", help="Torque limits t1,t2 in N m (default: the URDF efforts)."),
+    click.option("--tau-max", help="Torque limits in N m, one per joint, e.g. t1,t2 (default: the URDF efforts)."),
 ]
 
 
@@ -129,9 +129,9 @@ def _model(kw: dict[str, Any]) -> dict[str, Any]:
 
 
 @cli.command()
-@click.option("--start", required=True, help="Initial joint angles in degrees, e.g. 180,0.")
-@click.option("--target", required=True, help="Target joint angles in degrees, e.g. 90,45.")
-@click.option("--q", "q_text", required=True, help="LQR state weights q1,q2,q3,q4.")
+@click.option("--start", required=True, help="Initial joint angles in degrees, one per joint, e.g. 180,0.")
+@click.option("--target", required=True, help="Target joint angles in degrees, one per joint, e.g. 90,45.")
+@click.option("--q", "q_text", required=True, help="LQR state weights, angles then rates (2 per joint), e.g. q1,q2,q3,q4.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of name = value lines.")
 @click.option(
     "--plot", type=click.Path(), help="Save a plot of states and torques (.png if no suffix)."
@@ -140,7 +140,7 @@ def _model(kw: dict[str, Any]) -> dict[str, Any]:
 def simulate(
     start: str, target: str, q_text: str, as_json: bool, plot: str | None, **kw: Any
 ) -> int:
-    """Simulate one static-LQR closed loop and print Ts, IAC1, IAC2, J and success."""
+    """Simulate one static-LQR closed loop and print Ts, IAC1..IACn, J and success."""
     from .jobs.simulate import simulate as job
 
     n = _joints(kw)
@@ -256,18 +256,27 @@ def train(out_dir: str | None, resume_dir: str | None, delay_text: str | None, *
 @cli.command()
 @click.argument("controller", type=click.Path())
 @click.option("--trace", is_flag=True, help="Also simulate one case and write a per-step CSV.")
-@click.option("--start", default="180,0", show_default=True, help="Trace start angles (deg).")
-@click.option("--target", default="90,45", show_default=True, help="Trace target angles (deg).")
+@click.option(
+    "--start", default=None, help="Trace start angles (deg) [180,0, further joints at 0]."
+)
+@click.option(
+    "--target", default=None, help="Trace target angles (deg) [90,45, further joints at 0]."
+)
 @click.option(
     "-o", "--out", "out_path", default="trace.csv", show_default=True, help="Trace CSV path."
 )
-def explain(controller: str, trace: bool, start: str, target: str, out_path: str) -> int:
+def explain(
+    controller: str, trace: bool, start: str | None, target: str | None, out_path: str
+) -> int:
     """Print a controller's rule bases as auditable tables; optionally trace one run."""
     from .jobs.common import joint_count
     from .jobs.explain import explain as job
 
     # The angles matter only with --trace; the controller file says how many joints.
     n = joint_count(controller=controller) if trace else 2
+    rest = ",0" * (n - 2)
+    start = start if start is not None else "180,0" + rest
+    target = target if target is not None else "90,45" + rest
     out = job(
         controller,
         trace=trace,

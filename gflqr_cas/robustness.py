@@ -237,9 +237,11 @@ def format_statistics(stats: dict[str, Any]) -> str:
     """The statistics as a plain-text table, with the paper's success rates beside ours."""
     lines = [f"conditions: {stats['conditions']}"] if "conditions" in stats else []
     lines.append("success rate (all runs):")
+    # The paper's rates are its 2-joint arm's: named so beside another arm's.
+    paper_arm = "paper" if int(stats.get("n_joints", 2)) == 2 else "paper, 2-joint arm"
     for name in CONTROLLERS:
         ours, paper = 100 * stats["success"][name], 100 * PAPER_SUCCESS[name]
-        lines.append(f"  {name:<6} {ours:7.2f} %   (paper: {paper:.1f} %)")
+        lines.append(f"  {name:<6} {ours:7.2f} %   ({paper_arm}: {paper:.1f} %)")
     lines.append(f"runs both finish: {stats['n_both_finished']} of {stats['n_pairs']} paired draws")
     n_joints = int(stats.get("n_joints", 2))
     iac_sum = "+".join(f"IAC{j}" for j in range(1, n_joints + 1))

@@ -240,7 +240,11 @@ def render_html(markdown: str, images: dict[str, Path], title: str = "GF-LQR rep
     )
 
 
-def _headline(ratios: np.ndarray, rob: dict[str, Any] | None) -> list[tuple[str, str, str]]:
+def _headline(
+    ratios: np.ndarray, rob: dict[str, Any] | None, n_joints: int = 2
+) -> list[tuple[str, str, str]]:
+    """Our figures beside the paper's; for another arm than the paper's two joints the
+    paper's column says it is the 2-joint arm's (a reference, not a like-for-like)."""
     from ..paper import (
         PAPER_CASES_BELOW_ONE,
         PAPER_N_CASES,
@@ -249,12 +253,13 @@ def _headline(ratios: np.ndarray, rob: dict[str, Any] | None) -> list[tuple[str,
         PAPER_SUCCESS,
     )
 
+    tag = "" if n_joints == 2 else " (2-joint arm)"
     rows = [
-        ("mean J / J_LQR* (score)", f"{ratios.mean():.4f}", f"{PAPER_SCORE}"),
+        ("mean J / J_LQR* (score)", f"{ratios.mean():.4f}", f"{PAPER_SCORE}{tag}"),
         (
             "cases with J < J_LQR*",
             f"{int(np.sum(ratios < 1))}/{len(ratios)}",
-            f"{PAPER_CASES_BELOW_ONE}/{PAPER_N_CASES}",
+            f"{PAPER_CASES_BELOW_ONE}/{PAPER_N_CASES}{tag}",
         ),
     ]
     if rob:
@@ -263,13 +268,17 @@ def _headline(ratios: np.ndarray, rob: dict[str, Any] | None) -> list[tuple[str,
             ("lqr", "optimal LQR success under ±10 %"),
         ):
             rows.append(
-                (label, f"{100 * rob['success'][name]:.2f} %", f"{100 * PAPER_SUCCESS[name]:.1f} %")
+                (
+                    label,
+                    f"{100 * rob['success'][name]:.2f} %",
+                    f"{100 * PAPER_SUCCESS[name]:.1f} %{tag}",
+                )
             )
         rows.append(
             (
                 "robustness runs per controller",
                 f"{rob['runs'] // 2:,}",
-                f"{PAPER_RUNS_PER_CONTROLLER:,}",
+                f"{PAPER_RUNS_PER_CONTROLLER:,}{tag}",
             )
         )
     return rows
@@ -397,7 +406,7 @@ def report(
         "",
         "| quantity | ours | paper |",
         "|---|---|---|",
-        *[f"| {a} | {b} | {c} |" for a, b, c in _headline(ratios, rob)],
+        *[f"| {a} | {b} | {c} |" for a, b, c in _headline(ratios, rob, system.n)],
         "",
     ]
     for name, title in (

@@ -577,10 +577,11 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
         )
     state_word = "interrupted at" if outcome.interrupted else "finished"
     echo(f"{state_word} generation {outcome.state.generation}/{settings.generations}")
-    echo(f"score = {summary['score']:.4f} (paper: {PAPER_SCORE})")
+    paper = "paper" if system.n == 2 else "paper, 2-joint arm"
+    echo(f"score = {summary['score']:.4f} ({paper}: {PAPER_SCORE})")
     echo(
         f"cases below 1 = {summary['cases_below_one']}/{len(cases)} "
-        f"(paper: {PAPER_CASES_BELOW_ONE}/{PAPER_N_CASES})"
+        f"({paper}: {PAPER_CASES_BELOW_ONE}/{PAPER_N_CASES})"
     )
     echo(f"controller = {run.path / 'best_controller.json'}")
     if outcome.interrupted:
