@@ -2,7 +2,8 @@
 
 A file holds the tree shape, the chromosome and the decoded parameters, the model
 it was trained for (URDF hash, torque limits, gravity) and the settings (docs/conventions.md
-of the simulation and the LQR law), plus free-form training metadata. Loading
+of the simulation and the LQR law, and the training cases when they are not the
+paper's), plus free-form training metadata. Loading
 checks all of it and says exactly what is wrong with a bad file.
 """
 
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import Config, config_from_dict
+from .config import CasesConfig, Config, config_from_dict
 from .dynamics import System
 from .errors import ArtifactError, ConfigError
 from .files import atomic_write_text
@@ -101,11 +102,19 @@ def _to_json(ctrl: TrainedController) -> dict[str, Any]:
             "log10_bounds": np.asarray(p.log10_bounds).tolist(),
         },
         "model": ctrl.model,
-        "settings": {
-            k: v for k, v in ctrl.config.to_dict().items() if k in ("plant", "sim", "lqr")
-        },
+        "settings": _settings_record(ctrl.config),
         "training": ctrl.training,
     }
+
+
+def _settings_record(cfg: Config) -> dict[str, Any]:
+    """The settings a controller file keeps: ``[plant]``, ``[sim]``, ``[lqr]``, and its
+    ``[cases]`` when they are not the paper's (an arm of other joints has other cases,
+    which its robustness study, report and FMU check must run; a paper-case file is
+    as before)."""
+    data = cfg.to_dict()
+    keep = {"plant", "sim", "lqr"} | ({"cases"} if cfg.cases != CasesConfig() else set())
+    return {k: v for k, v in data.items() if k in keep}
 
 
 _WINDOWS_ABS = re.compile(r"^[A-Za-z]:[\\/]|^\\\\")

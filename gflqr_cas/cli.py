@@ -99,7 +99,10 @@ _model_options = [
         "A URDF without effort limits needs --tau-max.",
     ),
     click.option("--gravity", help="Gravity vector gx,gy,gz in m/s^2 (default 0,0,0: space)."),
-    click.option("--tau-max", help="Torque limits in N m, one per joint, e.g. t1,t2 (default: the URDF efforts)."),
+    click.option(
+        "--tau-max",
+        help="Torque limits in N m, one per joint, e.g. t1,t2 (default: the URDF efforts).",
+    ),
 ]
 
 
@@ -129,9 +132,18 @@ def _model(kw: dict[str, Any]) -> dict[str, Any]:
 
 
 @cli.command()
-@click.option("--start", required=True, help="Initial joint angles in degrees, one per joint, e.g. 180,0.")
-@click.option("--target", required=True, help="Target joint angles in degrees, one per joint, e.g. 90,45.")
-@click.option("--q", "q_text", required=True, help="LQR state weights, angles then rates (2 per joint), e.g. q1,q2,q3,q4.")
+@click.option(
+    "--start", required=True, help="Initial joint angles in degrees, one per joint, e.g. 180,0."
+)
+@click.option(
+    "--target", required=True, help="Target joint angles in degrees, one per joint, e.g. 90,45."
+)
+@click.option(
+    "--q",
+    "q_text",
+    required=True,
+    help="LQR state weights, angles then rates (2 per joint), e.g. q1,q2,q3,q4.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of name = value lines.")
 @click.option(
     "--plot", type=click.Path(), help="Save a plot of states and torques (.png if no suffix)."

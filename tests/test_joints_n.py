@@ -67,6 +67,8 @@ def test_draws_take_the_joints_and_two_joints_are_the_first_release() -> None:
 
 def test_three_joint_study_rows_are_the_engines_runs(system3, tmp_path) -> None:
     """A 3-joint study: per-joint columns, the plants drawn, the engine's own numbers."""
+    from test_joints import _constant_tree as constant_tree
+
     from gflqr_cas.fuzzy import TreeShape
     from gflqr_cas.loop import ClosedLoop
     from gflqr_cas.robustness import (
@@ -78,7 +80,6 @@ def test_three_joint_study_rows_are_the_engines_runs(system3, tmp_path) -> None:
     )
     from gflqr_cas.scenarios import case_set
     from gflqr_cas.study_files import read_study
-    from test_joints import _constant_tree as constant_tree
 
     shape = TreeShape(n_joints=3)
     cases = [case_set("planar3dof")[i] for i in (0, 44)]
@@ -198,7 +199,12 @@ def test_baseline_table_csv_and_run_file_take_the_joints(tmp_path) -> None:
 
 def test_default_baseline_budget_is_the_shipped_tables() -> None:
     """The paper's arm keeps BaselineSettings(); an arm's own shipped table sets its budget."""
-    from gflqr_cas.baseline import BaselineSettings, baseline_key, default_settings, shipped_baseline
+    from gflqr_cas.baseline import (
+        BaselineSettings,
+        baseline_key,
+        default_settings,
+        shipped_baseline,
+    )
     from gflqr_cas.config import load_config
     from gflqr_cas.scenarios import training_cases
 
