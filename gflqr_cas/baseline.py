@@ -485,7 +485,7 @@ def compute_baseline(
     and cached. ``cache=False`` always recomputes. ``settings`` ``None`` is the arm's
     default budget (:func:`default_settings`).
     """
-    cases = cases if cases is not None else training_cases(system.cfg.cases)
+    cases = cases if cases is not None else training_cases(system.cfg.cases, n_joints=system.n)
     settings = settings or default_settings(system, cases)
     key = baseline_key(system, cases, settings)
     path = cache_dir() / "baseline" / f"{key}.json"

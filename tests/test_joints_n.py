@@ -281,3 +281,28 @@ def test_trajectory_figure_has_a_column_per_joint(system3, tmp_path) -> None:
     out = plot_comparison(run, run, case.xstar, 0.0167, tmp_path / "c.png", system3.tau_max)
     w, h = Image.open(out).size
     assert w / h == pytest.approx(16.5 / 8.5, rel=0.05)
+
+
+def test_controller_file_keeps_non_paper_cases(system3, tmp_path, system) -> None:
+    """A 3-joint controller carries its cases; a paper-case file has none (as before)."""
+    from helpers import fixed_genes
+
+    from gflqr_cas.artifacts import load_controller, make_controller, save_controller
+    from gflqr_cas.config import load_config
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.scenarios import case_set, training_cases
+
+    two = save_controller(
+        make_controller(system, TreeShape(), fixed_genes(TreeShape())), tmp_path / "c2.json"
+    )
+    assert set(json.loads(two.read_text())["settings"]) == {"plant", "sim", "lqr"}
+    from pathlib import Path
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "models/planar3dof.toml")
+    sys3 = build_system(replace(cfg, plant=replace(cfg.plant, urdf=str(PLANAR3DOF_URDF))))
+    sh = TreeShape(n_joints=3)
+    path = save_controller(make_controller(sys3, sh, fixed_genes(sh)), tmp_path / "c3.json")
+    assert json.loads(path.read_text())["settings"]["cases"]["starts"][0] == [0.0, 0.0, 0.0]
+    back = load_controller(path)
+    labels = [c.label for c in training_cases(back.config.cases)]
+    assert labels == [c.label for c in case_set("planar3dof")]

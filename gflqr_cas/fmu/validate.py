@@ -373,7 +373,7 @@ def _check_closed_loop(
     tol: float,
     reference: ReferenceFn | None,
 ) -> None:
-    all_cases = training_cases(system.cfg.cases)
+    all_cases = training_cases(system.cfg.cases, n_joints=system.n)
     picked = [all_cases[i] for i in (range(len(all_cases)) if cases is None else cases)]
     x0, xs = case_arrays(picked)
     report.n_cases = len(picked)

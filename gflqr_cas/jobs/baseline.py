@@ -166,7 +166,7 @@ def baseline(
     cfg = model_config(config_path, urdf, gravity, tau_max)
     cfg = replace(cfg, sim=sim_from_flags(cfg.sim, delay_steps, settling, hold_time))
     system = build(cfg)
-    cases = training_cases(system.cfg.cases)
+    cases = training_cases(system.cfg.cases, n_joints=system.n)
     # Options given override the arm's default budget (the shipped 3-joint table's own).
     try:
         settings = replace(

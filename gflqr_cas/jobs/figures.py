@@ -150,7 +150,7 @@ def figures(
     result.made["surfaces"] = plots.plot_surfaces(
         ctrl.shape, ctrl.params, out / FIGURES["surfaces"]
     )
-    cases = training_cases(system.cfg.cases)
+    cases = training_cases(system.cfg.cases, n_joints=system.n)
     base = base if base is not None else compute_baseline(system, cases)
     cmp = comparison_runs(system, ctrl, base, cases)
     result.made["comparison"] = plots.plot_comparison(

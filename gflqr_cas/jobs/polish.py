@@ -53,7 +53,7 @@ def polish(
     ctrl = load_controller(controller_path)
     system = build(ctrl.config)
     n_cases = ctrl.training.get("n_cases")
-    cases = training_cases(ctrl.config.cases)
+    cases = training_cases(ctrl.config.cases, n_joints=system.n)
     if isinstance(n_cases, int) and n_cases < len(cases):
         cases = cases[:n_cases]
     base = compute_baseline(system, cases)

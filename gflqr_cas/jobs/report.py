@@ -54,7 +54,7 @@ def _comparison_title(system: Any) -> str:
     from ..scenarios import training_cases
     from .figures import comparison_case
 
-    case = comparison_case(training_cases(system.cfg.cases))
+    case = comparison_case(training_cases(system.cfg.cases, n_joints=system.n))
     start, target = (", ".join(f"{np.degrees(v):g}°" for v in a) for a in (case.start, case.target))
     return f"({start}) → ({target})"
 
@@ -80,7 +80,7 @@ def per_case_table(system: Any, ctrl: Any, base: Any = None) -> tuple[list[dict[
     from ..loop import ClosedLoop
     from ..scenarios import case_arrays, training_cases
 
-    cases = training_cases(system.cfg.cases)
+    cases = training_cases(system.cfg.cases, n_joints=system.n)
     base = base if base is not None else compute_baseline(system, cases)
     x0, xs = case_arrays(cases)
     eng = ClosedLoop.gflqr(system, ctrl.shape).engine()

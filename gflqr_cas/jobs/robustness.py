@@ -169,7 +169,7 @@ def run_robustness(
         )
     with sd:
         conditions = study_conditions(system.cfg.sim, sd.settings)
-        cases = training_cases(system.cfg.cases)
+        cases = training_cases(system.cfg.cases, n_joints=system.n)
         base = compute_baseline(system, cases)
         t0 = time.monotonic()
         # The laws keep the controller's model; the run settings are the study's.

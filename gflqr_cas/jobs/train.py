@@ -307,7 +307,7 @@ def _resume_run(request: TrainRequest) -> tuple[Any, Any, tuple[int, ...]]:
 def _cases(system: Any, n_cases: int | None) -> list[Any]:
     from ..scenarios import training_cases
 
-    cases = training_cases(system.cfg.cases)
+    cases = training_cases(system.cfg.cases, n_joints=system.n)
     if n_cases is not None:
         if not 1 <= n_cases <= len(cases):
             raise ConfigError(f"--cases must be between 1 and {len(cases)}, got {n_cases}")

@@ -90,7 +90,7 @@ class Problem:
         self.deployments = [dict(d) for d in settings.deployments] or [{}]
         self.engines = [loop_engines(system, ctrl, d) for d in self.deployments]
         if reference_q is None:
-            base = compute_baseline(system, training_cases(system.cfg.cases))
+            base = compute_baseline(system, training_cases(system.cfg.cases, n_joints=system.n))
             reference_q = 10.0**base.log10_q
         self.reference_q = np.atleast_2d(np.asarray(reference_q, dtype=float))
         self.evaluations = 0

@@ -1,0 +1,158 @@
+"""Training throughput on a Dask ``LocalCluster`` against one process (issue 17).
+
+Run by hand (not in CI), from the repository root::
+
+    python benchmarks/cluster.py [--arm planar3dof|paper] [--population 48] [--workers 2]
+
+It scores the same batch of random chromosomes (the GA's unit of work: one
+chromosome over the training cases, one case per mirror class as the presets'
+``mirror_cases`` does) three ways, each timed after one warm-up batch:
+
+* one process, one engine thread (the cost of one worker);
+* one process, the engine's default threads (the machine's cores);
+* ``gflqr_cas.distributed.dask_map`` on a ``LocalCluster`` of ``--workers`` worker
+  processes of one thread each (the path of ``train --dask``), which pickles the
+  engine as its C source and ships chunks of runs to the workers.
+
+It prints evaluations/s of each, checks that the three give the same scores (bit for
+bit: runs are independent), and from the one-thread rate and the cluster's measured
+efficiency states what the full runs would take on a cluster of N workers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from gflqr_cas.baseline import compute_baseline
+from gflqr_cas.config import Config, load_config
+from gflqr_cas.dynamics import System, build_system
+from gflqr_cas.fitness import Evaluator
+from gflqr_cas.fuzzy import TreeShape
+from gflqr_cas.genome import random_genes
+from gflqr_cas.jobs.presets import PRESETS
+from gflqr_cas.loop import ClosedLoop
+from gflqr_cas.robot import PLANAR3DOF_URDF
+from gflqr_cas.scenarios import training_cases
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def arm(name: str) -> System:
+    """The paper's arm, or the 3-joint arm with its shipped cases (models/planar3dof.toml)."""
+    if name == "paper":
+        return build_system(Config())
+    cfg = load_config(ROOT / "models" / "planar3dof.toml")
+    # The toml names the URDF relative to the repository root; the package's copy is it.
+    if not Path(str(cfg.plant.urdf)).is_file():
+        cfg = replace(cfg, plant=replace(cfg.plant, urdf=str(PLANAR3DOF_URDF)))
+    return build_system(cfg)
+
+
+def timed(evaluator: Evaluator, genes: np.ndarray, repeats: int) -> tuple[float, np.ndarray]:
+    """Best wall time of ``repeats`` scorings of ``genes`` (after one warm-up), and the scores."""
+    scores = evaluator(genes)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        again = evaluator(genes)
+        best = min(best, time.perf_counter() - t0)
+        if not np.array_equal(again, scores):
+            raise SystemExit("scores changed between repeats")
+    return best, scores
+
+
+def evaluations(preset: str) -> int:
+    """Chromosome evaluations of a preset's GA (islands x population x generations)."""
+    p = PRESETS[preset]
+    return int(p["islands"]) * int(p["pop_size"]) * int(p["generations"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--arm", default="planar3dof", choices=("planar3dof", "paper"))
+    ap.add_argument("--population", type=int, default=48, help="chromosomes per batch")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    from distributed import LocalCluster
+
+    from gflqr_cas.distributed import dask_map
+
+    system = arm(args.arm)
+    shape = TreeShape(n_joints=system.n)
+    cases = training_cases(system.cfg.cases)
+    base = compute_baseline(system, cases)
+    rng = np.random.default_rng(args.seed)
+    genes = np.array([random_genes(shape, rng) for _ in range(args.population)])
+    loop = ClosedLoop.gflqr(system, shape)
+    one = Evaluator(system, shape, cases, base, engine=loop.engine(threads=1), mirror=True)
+    print(
+        f"arm {args.arm}: {system.n} joints, {len(cases)} cases, {len(one.rep)} run per "
+        f"chromosome (one per mirror class); batch of {args.population} random chromosomes; "
+        f"{os.cpu_count()} cores on this machine"
+    )
+    rows = []
+    t1, s1 = timed(one, genes, args.repeats)
+    rows.append(("1 process, 1 engine thread", t1))
+    local = Evaluator(system, shape, cases, base, engine=loop.engine(), mirror=True)
+    tl, sl = timed(local, genes, args.repeats)
+    rows.append((f"1 process, {local.engine.threads} engine threads", tl))
+    with LocalCluster(
+        n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        dmap, client = dask_map(cluster.scheduler_address)
+        try:
+            # Chunks of about a quarter of a worker's share: enough to balance, few
+            # enough that a task is not dominated by its transfer.
+            per = -(-args.population * len(one.rep) // (4 * args.workers))
+            dask = Evaluator(
+                system,
+                shape,
+                cases,
+                base,
+                engine=loop.engine(threads=1),
+                map=dmap,
+                chunk=per,
+                mirror=True,
+            )
+            td, sd = timed(dask, genes, args.repeats)
+        finally:
+            client.close()
+    rows.append((f"LocalCluster, {args.workers} workers x 1 thread", td))
+    same = np.array_equal(s1, sl) and np.array_equal(s1, sd)
+    print(f"scores equal across the three: {same}")
+    print(f"{'':<34}{'wall s':>9}{'evaluations/s':>15}{'x 1 thread':>12}")
+    for label, t in rows:
+        print(f"{label:<34}{t:9.3f}{args.population / t:15.2f}{t1 / t:12.2f}")
+    rate1 = args.population / t1
+    efficiency = (t1 / td) / args.workers
+    print(
+        f"cluster efficiency: {efficiency:.2f} of {args.workers} ideal workers "
+        "(on a shared machine the workers also compete with other jobs)"
+    )
+    print("what a GA run would take at this one-thread rate and efficiency:")
+    header = f"  {'preset':<9}{'evaluations':>12}" + "".join(
+        f"{f'N={n}':>11}" for n in (1, 2, 8, 32, 128)
+    )
+    print(header)
+    for preset in PRESETS:
+        n_eval = evaluations(preset)
+        cells = []
+        for n in (1, 2, 8, 32, 128):
+            seconds = n_eval / (rate1 * (n if n == 1 else n * efficiency))
+            cells.append(f"{seconds / 3600:9.2f} h")
+        print(f"  {preset:<9}{n_eval:>12,}" + "".join(f"{c:>11}" for c in cells))
+    if not same:
+        raise SystemExit("the scores differ between the ways of running")
+
+
+if __name__ == "__main__":
+    main()
