@@ -11,9 +11,8 @@ import numpy as np
 
 from ..fuzzy import TreeParams, TreeShape, mf_centres, mf_labels, tsk2_numpy
 from . import common
-from .common import FloatArray
+from .common import FloatArray, state_labels
 
-_Q_MEANING = (r"$\theta_1$", r"$\theta_2$", r"$\dot\theta_1$", r"$\dot\theta_2$")
 
 
 def fis_surface(
@@ -102,7 +101,8 @@ def plot_surfaces(shape: TreeShape, params: TreeParams, path: str | Path) -> Pat
     Notes
     -----
     Top row: the bid of each joint over ``(e_i/E, ė_i/V)``, colour on ``[-1, 1]``.
-    Then the four Q systems: ``log10 q_j`` over ``(bid1, bid2)``, each coloured
+    Then the ``2n`` Q systems (four for two joints): ``log10 q_j`` over its two bids
+    (``(bid1, bid2)`` for two joints; ``TreeShape.q_inputs``), each coloured
     over its own trained bounds ``[lo_j, hi_j]``. Inputs beyond ``±1`` are
     clipped by the tree, so the surfaces cover everything the tree can output.
     Dotted lines mark the membership-function centres (the rule grid).
@@ -110,8 +110,11 @@ def plot_surfaces(shape: TreeShape, params: TreeParams, path: str | Path) -> Pat
     params.validate(shape)
     n = shape.n_joints
     nq = shape.n_q
-    rows = 1 + (nq + 1) // 2
-    fig, axes = plt.subplots(rows, 2, figsize=(10.5, 4.1 * rows), squeeze=False)
+    # One column per joint: the bids in the top row, the 2n Q systems below.
+    cols = n
+    rows = 1 + -(-nq // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.25 * cols, 4.1 * rows), squeeze=False)
+    meanings = [label for label, _unit in state_labels(n)]
     e_lab = "E = " + _scale_text(float(shape.error_scale), "rad")
     v_lab = "V = " + _scale_text(float(shape.rate_scale), "rad/s")
     for i in range(n):
@@ -131,7 +134,7 @@ def plot_surfaces(shape: TreeShape, params: TreeParams, path: str | Path) -> Pat
         ax.set_title(f"Layer 1: bid{i + 1} (joint {i + 1}), {shape.bid_rules} rules")
         fig.colorbar(im, ax=ax, label=f"bid{i + 1} [-]")
     for j in range(nq):
-        ax = axes[1 + j // 2, j % 2]
+        ax = axes[1 + j // cols, j % cols]
         x, y, z = fis_surface(shape, params, f"q{j + 1}")
         lo, hi = (float(v) for v in params.log10_bounds[j])
         # A constant q (lo == hi) still needs a non-empty colour range.
@@ -144,16 +147,17 @@ def plot_surfaces(shape: TreeShape, params: TreeParams, path: str | Path) -> Pat
             levels = np.linspace(lo, hi, 6)[1:-1] + 1e-9 * (hi - lo)
             ax.contour(x, y, np.round(z, 12), levels=levels, colors="w", linewidths=0.5, alpha=0.7)
         _mf_axes(ax, shape.q_mfs)
-        ax.set_xlabel("bid1 [-]")
-        ax.set_ylabel("bid2 [-]")
-        meaning = _Q_MEANING[j] if j < len(_Q_MEANING) else f"state {j + 1}"
+        a, b = shape.q_inputs(j)
+        ax.set_xlabel(f"bid{a + 1} [-]")
+        ax.set_ylabel(f"bid{b + 1} [-]")
+        meaning = meanings[j]
         ax.set_title(
             f"Layer 2: q{j + 1} (weight on {meaning}), "
             rf"$q \in [10^{{{lo:.3g}}}, 10^{{{hi:.3g}}}]$"
         )
         fig.colorbar(im, ax=ax, label=rf"$\log_{{10}}\,q_{j + 1}$")
-    for k in range(nq, 2 * (rows - 1)):
-        axes[1 + k // 2, k % 2].set_visible(False)
+    for k in range(nq, cols * (rows - 1)):
+        axes[1 + k // cols, k % cols].set_visible(False)
     for ax in axes.flat:
         ax.set_aspect("equal")
         ax.set_xlim(-1, 1)
