@@ -10,6 +10,7 @@ unchanged.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -306,3 +307,76 @@ def test_controller_file_keeps_non_paper_cases(system3, tmp_path, system) -> Non
     back = load_controller(path)
     labels = [c.label for c in training_cases(back.config.cases)]
     assert labels == [c.label for c in case_set("planar3dof")]
+
+
+def test_control_surfaces_have_a_column_per_joint(tmp_path) -> None:
+    from helpers import fixed_genes
+    from PIL import Image
+
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import decode
+    from gflqr_cas.plots import plot_surfaces
+
+    sizes = {}
+    for n in (2, 3):
+        sh = TreeShape(n_joints=n)
+        sizes[n] = Image.open(
+            plot_surfaces(sh, decode(sh, fixed_genes(sh)), tmp_path / f"s{n}.png")
+        ).size
+    # Two joints: the first release's 2 x 3 grid; three: 3 x 3 (bids, then six Q systems).
+    assert sizes[3][0] == pytest.approx(sizes[2][0] * 3 / 2, rel=0.02)
+    assert sizes[3][1] == pytest.approx(sizes[2][1], rel=0.02)
+
+
+# -- the shipped 3-joint controller and baseline --------------------------------------
+
+
+def _shipped3():
+    from pathlib import Path
+
+    from gflqr_cas.artifacts import load_controller
+    from gflqr_cas.baseline import compute_baseline
+    from gflqr_cas.jobs.common import controller_and_system
+    from gflqr_cas.scenarios import training_cases
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    path = models / "gflqr_planar3dof.json"
+    if not path.is_file():
+        pytest.skip("no shipped 3-joint controller")
+    # The controller names its URDF relative to the repository root (models/planar3dof.toml).
+    here = os.getcwd()
+    os.chdir(models.parent)
+    try:
+        ctrl, system = controller_and_system(path)
+    finally:
+        os.chdir(here)
+    cases = training_cases(system.cfg.cases, n_joints=3)
+    summary = json.loads((models / "gflqr_planar3dof_training_summary.json").read_text())
+    assert load_controller(path).shape.n_joints == 3
+    return ctrl, system, cases, compute_baseline(system, cases), summary
+
+
+def test_shipped_three_joint_baseline_is_what_its_weights_give() -> None:
+    from gflqr_cas.baseline import evaluate_static, shipped_baseline, static_lqr_engine
+    from gflqr_cas.scenarios import case_set
+
+    _ctrl, system, cases, base, _summary = _shipped3()
+    shipped = shipped_baseline("data/baseline_planar3dof.json")
+    assert shipped is not None and base.key == shipped.key
+    assert shipped.labels == [c.label for c in case_set("planar3dof")]
+    again = evaluate_static(static_lqr_engine(system), cases, shipped.log10_q)
+    np.testing.assert_allclose(again.cost, shipped.cost, rtol=1e-12)
+    assert again.success.all()
+
+
+def test_shipped_three_joint_controller_scores_its_summary() -> None:
+    from gflqr_cas.fitness import Evaluator
+
+    ctrl, system, cases, base, summary = _shipped3()
+    shipped = summary["shipped"]
+    assert base.key == shipped["baseline_key"]
+    ratios = Evaluator(system, ctrl.shape, cases, base).ratios(ctrl.genes)[0]
+    assert float(ratios.mean()) == pytest.approx(shipped["score"], rel=1e-12, abs=0)
+    assert int(np.sum(ratios < 1)) == shipped["cases_below_one"]
+    # It settles every case (an unsettled run costs at least t_max).
+    assert np.all(ratios * base.cost < system.cfg.sim.t_max)
