@@ -38,6 +38,15 @@ LEFT_OUT: dict[str, str] = {
     ),
     "python benchmarks/": "benchmarks take minutes each and are run by hand",
     "source .venv/bin/activate": "this suite's environment is already first on PATH",
+    "gflqr-cas train --config models/planar3dof.toml": (
+        "the shipped 3-joint controller's training (its [train] budget, about 30 minutes)"
+    ),
+    "gflqr-cas robustness models/gflqr_planar3dof.json": (
+        "the 3-joint robustness study (minutes of 3-joint runs)"
+    ),
+    "gflqr-cas report models --controller models/gflqr_planar3dof.json": (
+        "needs the 3-joint study above"
+    ),
 }
 
 #: Commands whose documented exit status is not 0 (the README says why).
