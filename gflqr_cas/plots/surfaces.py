@@ -14,7 +14,6 @@ from . import common
 from .common import FloatArray, state_labels
 
 
-
 def fis_surface(
     shape: TreeShape, params: TreeParams, system: str, points: int = 201
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
