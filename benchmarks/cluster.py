@@ -5,8 +5,9 @@ Run by hand (not in CI), from the repository root::
     python benchmarks/cluster.py [--arm planar3dof|paper] [--population 48] [--workers 2]
 
 It scores the same batch of random chromosomes (the GA's unit of work: one
-chromosome over the training cases, one case per mirror class as the presets'
-``mirror_cases`` does) three ways, each timed after one warm-up batch:
+chromosome over the training cases, one case per mirror class where
+``search.mirror_classes`` finds them, as the presets' ``mirror_cases`` does) three
+ways, each timed after one warm-up batch:
 
 * one process, one engine thread (the cost of one worker);
 * one process, the engine's default threads (the machine's cores);
@@ -95,9 +96,9 @@ def main() -> None:
     loop = ClosedLoop.gflqr(system, shape)
     one = Evaluator(system, shape, cases, base, engine=loop.engine(threads=1), mirror=True)
     print(
-        f"arm {args.arm}: {system.n} joints, {len(cases)} cases, {len(one.rep)} run per "
-        f"chromosome (one per mirror class); batch of {args.population} random chromosomes; "
-        f"{os.cpu_count()} cores on this machine"
+        f"arm {args.arm}: {system.n} joints, {len(cases)} cases, {len(one.rep)} runs per "
+        f"chromosome (one per mirror class search.mirror_classes finds); batch of "
+        f"{args.population} random chromosomes; {os.cpu_count()} cores on this machine"
     )
     rows = []
     t1, s1 = timed(one, genes, args.repeats)
