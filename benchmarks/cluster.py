@@ -4,7 +4,7 @@ Run by hand (not in CI), from the repository root::
 
     python benchmarks/cluster.py [--arm planar3dof|paper] [--population 48] [--workers 2]
 
-It scores the same batch of random chromosomes (the GA's unit of work: one
+It scores the same batch of chromosomes (the GA's unit of work: one
 chromosome over the training cases, one case per mirror class where
 ``search.mirror_classes`` finds them, as the presets' ``mirror_cases`` does) three
 ways, each timed after one warm-up batch:
@@ -15,6 +15,9 @@ ways, each timed after one warm-up batch:
   processes of one thread each (the path of ``train --dask``), which pickles the
   engine as its C source and ships chunks of runs to the workers.
 
+The batch is the shipped 3-joint controller with a few genes of each copy redrawn
+(``--mutations``; a late GA population, whose runs settle in about 100 steps), or with
+``--random`` uniformly random chromosomes (most run to ``t_max``: several times slower).
 It prints evaluations/s of each, checks that the three give the same scores (bit for
 bit: runs are independent), and from the one-thread rate and the cluster's measured
 efficiency states what the full runs would take on a cluster of N workers.
@@ -81,6 +84,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--mutations", type=int, default=5, help="genes redrawn per copy")
+    ap.add_argument("--random", action="store_true", help="random chromosomes instead")
     args = ap.parse_args()
 
     from distributed import LocalCluster
@@ -93,6 +98,16 @@ def main() -> None:
     base = compute_baseline(system, cases)
     rng = np.random.default_rng(args.seed)
     genes = np.array([random_genes(shape, rng) for _ in range(args.population)])
+    shipped = ROOT / "models" / f"gflqr_{args.arm if args.arm != 'paper' else 'planar2dof'}.json"
+    if not args.random and shipped.is_file():
+        from gflqr_cas.artifacts import load_controller
+
+        base_genes = load_controller(shipped).genes
+        mutants = np.tile(base_genes, (args.population, 1))
+        for row, fresh in zip(mutants, genes, strict=True):
+            pick = rng.choice(len(row), size=args.mutations, replace=False)
+            row[pick] = fresh[pick]
+        genes = mutants
     loop = ClosedLoop.gflqr(system, shape)
     one = Evaluator(system, shape, cases, base, engine=loop.engine(threads=1), mirror=True)
     print(
@@ -139,18 +154,20 @@ def main() -> None:
         f"cluster efficiency: {efficiency:.2f} of {args.workers} ideal workers "
         "(on a shared machine the workers also compete with other jobs)"
     )
-    print("what a GA run would take at this one-thread rate and efficiency:")
-    header = f"  {'preset':<9}{'evaluations':>12}" + "".join(
-        f"{f'N={n}':>11}" for n in (1, 2, 8, 32, 128)
-    )
-    print(header)
-    for preset in PRESETS:
-        n_eval = evaluations(preset)
-        cells = []
-        for n in (1, 2, 8, 32, 128):
-            seconds = n_eval / (rate1 * (n if n == 1 else n * efficiency))
-            cells.append(f"{seconds / 3600:9.2f} h")
-        print(f"  {preset:<9}{n_eval:>12,}" + "".join(f"{c:>11}" for c in cells))
+    # GA evaluations only: the default preset's coordinate-descent sweeps add more.
+    for eff, what in ((efficiency, "this measured efficiency"), (1.0, "ideal scaling")):
+        print(f"what a GA run would take at this one-thread rate and {what}:")
+        header = f"  {'preset':<9}{'evaluations':>12}" + "".join(
+            f"{f'N={n}':>11}" for n in (1, 2, 8, 32, 128)
+        )
+        print(header)
+        for preset in PRESETS:
+            n_eval = evaluations(preset)
+            cells = []
+            for n in (1, 2, 8, 32, 128):
+                seconds = n_eval / (rate1 * (n if n == 1 else n * eff))
+                cells.append(f"{seconds / 3600:9.2f} h")
+            print(f"  {preset:<9}{n_eval:>12,}" + "".join(f"{c:>11}" for c in cells))
     if not same:
         raise SystemExit("the scores differ between the ways of running")
 
