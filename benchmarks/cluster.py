@@ -109,11 +109,12 @@ def main() -> None:
             row[pick] = fresh[pick]
         genes = mutants
     loop = ClosedLoop.gflqr(system, shape)
+    kind = "random" if args.random or not shipped.is_file() else f"{shipped.name} mutant"
     one = Evaluator(system, shape, cases, base, engine=loop.engine(threads=1), mirror=True)
     print(
         f"arm {args.arm}: {system.n} joints, {len(cases)} cases, {len(one.rep)} runs per "
         f"chromosome (one per mirror class search.mirror_classes finds); batch of "
-        f"{args.population} random chromosomes; {os.cpu_count()} cores on this machine"
+        f"{args.population} {kind} chromosomes; {os.cpu_count()} cores on this machine"
     )
     rows = []
     t1, s1 = timed(one, genes, args.repeats)
