@@ -330,7 +330,7 @@ def tree_name(request: TrainRequest) -> str:
 def _cases(system: Any, n_cases: int | None) -> list[Any]:
     from ..scenarios import training_cases
 
-    cases = training_cases(system.cfg.cases)
+    cases = training_cases(system.cfg.cases, n_joints=system.n)
     if n_cases is not None:
         if not 1 <= n_cases <= len(cases):
             raise ConfigError(f"--cases must be between 1 and {len(cases)}, got {n_cases}")
@@ -360,7 +360,7 @@ def _baseline(
 
     Optimised under ``system.cfg.sim`` (the condition's settings), saved as ``name``.
     """
-    from ..baseline import BaselineSettings
+    from ..baseline import default_settings
 
     # A run keeps its own baseline: resuming scores children against the same J_LQR*
     # as the checkpointed parents, even if the default baseline changed meanwhile.
@@ -372,7 +372,7 @@ def _baseline(
             )
         echo(f"baseline: the run's own ({run.path / (name + '.json')})")
     else:
-        settings = BaselineSettings()
+        settings = default_settings(system, cases)
         if baseline_generations is not None:
             settings = replace(settings, generations=baseline_generations)
         base = computed_baseline(
@@ -607,10 +607,11 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
         )
     state_word = "interrupted at" if outcome.interrupted else "finished"
     echo(f"{state_word} generation {outcome.state.generation}/{settings.generations}")
-    echo(f"score = {summary['score']:.4f} (paper: {PAPER_SCORE})")
+    paper = "paper" if system.n == 2 else "paper, 2-joint arm"
+    echo(f"score = {summary['score']:.4f} ({paper}: {PAPER_SCORE})")
     echo(
         f"cases below 1 = {summary['cases_below_one']}/{len(cases)} "
-        f"(paper: {PAPER_CASES_BELOW_ONE}/{PAPER_N_CASES})"
+        f"({paper}: {PAPER_CASES_BELOW_ONE}/{PAPER_N_CASES})"
     )
     echo(f"controller = {run.path / 'best_controller.json'}")
     if outcome.interrupted:
