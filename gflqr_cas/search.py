@@ -57,10 +57,12 @@ def mirror_classes(
     """
     n = len(cases)
     lead = np.arange(n)
-    if n == 0 or len(cases[0].start) != 2:
+    if n == 0:
         return lead
+    # (joint-1 move, start and target of every other joint): for two joints
+    # (Δθ1, θ2, θ2*), the paper's arm.
     key = np.array(
-        [[c.target[0] - c.start[0], c.start[1], c.target[1]] for c in cases], dtype=float
+        [[c.target[0] - c.start[0], *c.start[1:], *c.target[1:]] for c in cases], dtype=float
     )
     for i in range(n):
         same = np.isclose(key, key[i], atol=1e-9, rtol=0.0).all(axis=1)

@@ -380,3 +380,20 @@ def test_shipped_three_joint_controller_scores_its_summary() -> None:
     assert int(np.sum(ratios < 1)) == shipped["cases_below_one"]
     # It settles every case (an unsettled run costs at least t_max).
     assert np.all(ratios * base.cost < system.cfg.sim.t_max)
+
+
+def test_mirror_classes_of_the_3_joint_cases_agree_with_the_engine() -> None:
+    """Cases the mirror key calls one problem cost the same under a symmetric law."""
+    from gflqr_cas.baseline import shipped_baseline
+    from gflqr_cas.scenarios import case_set
+    from gflqr_cas.search import mirror_classes
+
+    cases = case_set("planar3dof")
+    table = shipped_baseline("data/baseline_planar3dof.json")
+    assert table is not None
+    lead = mirror_classes(cases)
+    # Every class the key forms is confirmed by the optimal static LQR costs (a
+    # diagonal Q treats mirror images alike), so checking against them changes nothing.
+    assert np.array_equal(mirror_classes(cases, np.asarray(table.cost), rtol=1e-6), lead)
+    # Every case has its mirror image in the set: at most one class per pair.
+    assert 1 < len(np.unique(lead)) <= len(cases) // 2

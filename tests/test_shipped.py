@@ -23,6 +23,7 @@ SHIPPED = [
     "gflqr_planar2dof_default",
     "gflqr_planar2dof_fine",
     "gflqr_planar2dof_hold_delay1",
+    "gflqr_planar3dof",
 ]
 
 
@@ -40,7 +41,7 @@ def test_shipped_controller_scores_its_summary(name: str) -> None:
     assert shipped["controller"] == f"models/{name}.json"
     # The arm and [sim] settings (rule, delay) it was trained for, from its own file.
     system = build_system(ctrl.config)
-    cases = training_cases()
+    cases = training_cases(ctrl.config.cases, n_joints=system.n)
     base = compute_baseline(system, cases)  # a shipped table, found by its key
     assert base.key == shipped["baseline_key"]
     ratios = Evaluator(system, ctrl.shape, cases, base).ratios(ctrl.genes)[0]
