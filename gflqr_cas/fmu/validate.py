@@ -384,6 +384,12 @@ def _check_reference(unzip: Path, csv: Path, report: FmuReport, system: System, 
         report.problems.append(f"reference.csv: largest state deviation {dx:.3g} exceeds {tol:g}")
 
 
+def _picked_cases(system: System, cases: Sequence[int] | None) -> list[Any]:
+    """The arm's training cases (its own joint count), or those of the given indices."""
+    all_cases = training_cases(system.cfg.cases, n_joints=system.n)
+    return [all_cases[i] for i in (range(len(all_cases)) if cases is None else cases)]
+
+
 def _check_closed_loop(
     unzip: Path,
     report: FmuReport,
@@ -395,8 +401,7 @@ def _check_closed_loop(
     tol: float,
     reference: ReferenceFn | None,
 ) -> None:
-    all_cases = training_cases(system.cfg.cases, n_joints=system.n)
-    picked = [all_cases[i] for i in (range(len(all_cases)) if cases is None else cases)]
+    picked = _picked_cases(system, cases)
     x0, xs = case_arrays(picked)
     report.n_cases = len(picked)
     sim = system.cfg.sim
@@ -476,8 +481,7 @@ def _check_libcosim(
     tol: float,
 ) -> None:
     """The closed loop in libcosim against the toolkit's jacobi master and the engine."""
-    all_cases = training_cases(system.cfg.cases)
-    picked = [all_cases[i] for i in (range(len(all_cases)) if cases is None else cases)]
+    picked = _picked_cases(system, cases)
     x0, xs = case_arrays(picked)
     report.n_cases = len(picked)
     sim = system.cfg.sim
