@@ -158,9 +158,10 @@ def test_runs_from_before_the_stage_keep_their_checkpoint_settings() -> None:
     assert ga_record(GASettings(cma_evaluations=10))["cma_evaluations"] == 10
 
 
-def test_fine_tree_run_records_its_shape(tmp_path) -> None:
+def test_fine_tree_run_records_its_shape(cma_toml, tmp_path) -> None:
     run = tmp_path / "fine"
-    assert main(["train", *SMALL, "--generations", "1", "--tree", "fine", "--out", str(run)]) == 0
+    # (A small CMA-ES stage: the default preset's would take minutes.)
+    assert _train(run, 1, cma_toml, "--tree", "fine") == 0
     ctrl = load_controller(run / "best_controller.json")
     shape = ctrl.shape
     assert (shape.bid_levels, shape.q_levels, shape.bound_grid) == (1001, 1001, 8001)
