@@ -227,6 +227,11 @@ def baseline(no_pool: bool, no_cache: bool, **kw: Any) -> int:
     f"[the preset's: {describe('symmetry')}].",
 )
 @click.option(
+    "--cma-evaluations",
+    type=click.IntRange(min=0),
+    help=f"Evaluations of the CMA-ES stage, 0 for none [{describe('cma_evaluations')}].",
+)
+@click.option(
     "--tree",
     type=click.Choice(["paper", "fine"]),
     help="Tree shape: the paper's, or 'fine' (beyond the paper: consequents and bounds "

@@ -33,6 +33,7 @@ from gflqr_cas.cli import main
 
 CLI_EDGE = pytest.mark.xfail(strict=True, reason="CLI edge: branch jobs")
 SMALL = ["--cases", "3", "--pop-size", "4", "--islands", "2", "--baseline-generations", "3"]
+SMALL += ["--cma-evaluations", "0"]  # the GA alone: these probe the run files
 SIM = ["simulate", "--start", "0,0", "--target", "90,45", "--q", "100,100,1,1"]
 
 

@@ -220,7 +220,7 @@ def test_train_help_states_the_presets_symmetry(capsys) -> None:
 
 def test_fresh_run_summary_has_the_real_wall_time(tmp_path, capsys) -> None:
     run = tmp_path / "run"
-    args = ["train", "--cases", "3", "--pop-size", "4", "--islands", "2"]
+    args = ["train", "--cases", "3", "--pop-size", "4", "--islands", "2", "--cma-evaluations", "0"]
     args += ["--baseline-generations", "3", "--generations", "2", "--out", str(run)]
     t0 = time.monotonic()
     assert main(args) == 0

@@ -168,6 +168,7 @@ def test_train_flags_reach_the_run_and_resume_refuses_a_change(
     monkeypatch.setattr(jt, "computed_baseline", fake)
     run = tmp_path / "run"
     args = ["train", "--cases", "2", "--pop-size", "4", "--islands", "1", "--generations", "1"]
+    args += ["--cma-evaluations", "0"]
     args += ["--delay-steps", "0,1", "--settling", "hold", "--hold-time", "1.5"]
     assert main([*args, "--out", str(run)]) == 0
     out = capsys.readouterr().out

@@ -238,6 +238,7 @@ def test_train_with_symmetry_gives_a_symmetric_controller(tmp_path: Path, capsys
     run = tmp_path / "odd"
     small = ["--cases", "3", "--pop-size", "4", "--islands", "2", "--baseline-generations", "3"]
     args = ["train", *small, "--generations", "2", "--seed", "1", "--symmetry", "odd"]
+    args += ["--cma-evaluations", "0"]
     assert main([*args, "--out", str(run)]) == 0
     genes = np.array(json.loads((run / "best_controller.json").read_text())["chromosome"])
     g = Genome(SHAPE, "odd")

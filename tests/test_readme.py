@@ -55,7 +55,10 @@ EXPECTED_EXIT: dict[str, int] = {
 }
 
 #: Extra commands standing in for left-out ones (shortened forms).
-STAND_INS = ["gflqr-cas train --generations 2 --pop-size 8 --islands 2 --out runs/readme"]
+STAND_INS = [
+    "gflqr-cas train --generations 2 --pop-size 8 --islands 2 --cma-evaluations 200 "
+    "--out runs/readme"
+]
 
 
 def _blocks(lang: str) -> list[str]:

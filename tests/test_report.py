@@ -33,6 +33,8 @@ def run_dir(tmp_path_factory) -> Path:
         "3",
         "--generations",
         "2",
+        "--cma-evaluations",
+        "0",
         "--out",
         str(run),
     ]

@@ -18,7 +18,9 @@ import pytest
 
 from gflqr_cas.cli import main
 
+# The GA alone (--cma-evaluations 0): these tests are about the GA and its run files.
 SMALL = ["--cases", "3", "--pop-size", "4", "--islands", "2", "--baseline-generations", "3"]
+SMALL += ["--cma-evaluations", "0"]
 
 
 def _history(run_dir: Path) -> list[dict[str, str]]:

@@ -35,7 +35,15 @@ __all__ = ["PRESETS", "TrainRequest", "TrainResult", "resolve_settings", "train"
 
 Echo = Callable[[str], None]
 
-_TRAIN_KEYS = ("preset", "pop_size", "islands", "generations", "seed", "symmetry")
+_TRAIN_KEYS = (
+    "preset",
+    "pop_size",
+    "islands",
+    "generations",
+    "seed",
+    "symmetry",
+    "cma_evaluations",
+)
 #: Keys of the [train] table that are not GA settings.
 _CONDITION_KEYS = ("delay_steps", "tree")
 
@@ -59,6 +67,7 @@ class TrainRequest:
     generations: int | None = None
     seed: int | None = None
     symmetry: str | None = None
+    cma_evaluations: int | None = None
     out_dir: Path | None = None
     resume_dir: Path | None = None
     dask_address: str | None = None
@@ -289,6 +298,7 @@ def _resume_run(request: TrainRequest) -> tuple[Any, Any, tuple[int, ...]]:
             "islands",
             "seed",
             "symmetry",
+            "cma_evaluations",
             "preset",
             "n_cases",
             "baseline_generations",
