@@ -39,7 +39,7 @@ FINE_LEVELS = 64
 #: Steps of such a gene, and of a bound gene on a grid finer than the paper's.
 FINE_STEPS = (-100, -30, -10, -3, -1, 1, 3, 10, 30, 100)
 #: The paper's bound grid (81 points); a finer one steps by :data:`FINE_STEPS`.
-_PAPER_BOUND_GRID = 81
+_PAPER_BOUND_GRID = TreeShape().bound_grid
 
 
 def mirror_classes(
