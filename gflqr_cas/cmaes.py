@@ -232,7 +232,7 @@ def seed_islands(
     t0 = time.monotonic()
     rank = None
     if s.cma_smooth:
-        with_smooth = getattr(ga._evaluate_full, "with_smooth", None)
+        with_smooth = getattr(ga.full_evaluator, "with_smooth", None)
         if with_smooth is None:
             raise ValueError("cma_smooth needs an Evaluator (its with_smooth scores)")
 
@@ -261,7 +261,7 @@ def seed_islands(
     state.cma_score = float(found.scores[0]) if len(found.scores) else float("inf")
     state.cma_seconds = time.monotonic() - t0
     state.seconds += state.cma_seconds
-    ga._update_best(state)
+    ga.update_best(state)
     # Generation 0's row now describes the seeded islands.
     state.history.pop()
-    ga._record(state)
+    ga.record_history(state)

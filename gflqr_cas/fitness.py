@@ -101,29 +101,35 @@ class Evaluator:
             out.append((res, column, n_ind))
         return out
 
+    def _ratios(
+        self, parts: list[tuple[BatchResult, np.ndarray, int]], field: str = "cost"
+    ) -> list[np.ndarray]:
+        """``field / J_LQR*`` per (chromosome, case) from :meth:`_condition_costs`."""
+        return [
+            getattr(res, field).reshape(n_ind, -1)[:, column] / cond[1]
+            for (res, column, n_ind), cond in zip(parts, self.conditions, strict=True)
+        ]
+
+    @staticmethod
+    def _mean_score(ratios: list[np.ndarray]) -> np.ndarray:
+        """Mean over the cases, then over the conditions (one score per chromosome)."""
+        if len(ratios) == 1:
+            return ratios[0].mean(axis=1)
+        return np.mean(np.stack([r.mean(axis=1) for r in ratios]), axis=0)
+
     def condition_ratios(self, genes: np.ndarray) -> list[np.ndarray]:
         """``J / J_LQR*`` per (chromosome, case), one array per condition."""
-        return [
-            res.cost.reshape(n_ind, -1)[:, column] / cond[1]
-            for (res, column, n_ind), cond in zip(
-                self._condition_costs(genes), self.conditions, strict=True
-            )
-        ]
+        return self._ratios(self._condition_costs(genes))
 
     def with_smooth(self, genes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Scores of a batch and the same mean with ``cost_smooth`` (the cost with the
         interpolated settling time, without ``dt`` steps: a ranking aid for CMA-ES),
         from one set of runs."""
         parts = self._condition_costs(genes)
-        score = [
-            (res.cost.reshape(n_ind, -1)[:, column] / cond[1]).mean(axis=1)
-            for (res, column, n_ind), cond in zip(parts, self.conditions, strict=True)
-        ]
-        smooth = [
-            (res.cost_smooth.reshape(n_ind, -1)[:, column] / cond[1]).mean(axis=1)
-            for (res, column, n_ind), cond in zip(parts, self.conditions, strict=True)
-        ]
-        return np.mean(np.stack(score), axis=0), np.mean(np.stack(smooth), axis=0)
+        return (
+            self._mean_score(self._ratios(parts)),
+            self._mean_score(self._ratios(parts, "cost_smooth")),
+        )
 
     def ratios(self, genes: np.ndarray) -> np.ndarray:
         """``J / J_LQR*`` per (chromosome, case), the conditions side by side."""
@@ -131,7 +137,4 @@ class Evaluator:
 
     def __call__(self, genes: np.ndarray) -> np.ndarray:
         """Scores (lower is better) of a batch of chromosomes."""
-        parts = self.condition_ratios(genes)
-        if len(parts) == 1:
-            return parts[0].mean(axis=1)
-        return np.mean(np.stack([p.mean(axis=1) for p in parts]), axis=0)
+        return self._mean_score(self.condition_ratios(genes))

@@ -215,7 +215,8 @@ class GeneticAlgorithm:
         self.shape = shape
         self.settings = settings
         self.genome = Genome(shape, settings.symmetry)
-        self._evaluate_full = evaluate
+        #: Scores full (expanded) chromosomes: the Evaluator, or any callable.
+        self.full_evaluator = evaluate
         self.card = self.genome.gene_cardinality
         self.n_genes = self.genome.n_genes
         self.blocks = self.genome.blocks()
@@ -231,7 +232,7 @@ class GeneticAlgorithm:
 
     def evaluate(self, genes: np.ndarray) -> np.ndarray:
         """Scores of searched chromosomes (rows)."""
-        return self._evaluate_full(self.genome.expand(genes))
+        return self.full_evaluator(self.genome.expand(genes))
 
     # -- setup -----------------------------------------------------------------------
     def initial_state(self) -> GAState:
@@ -262,7 +263,7 @@ class GeneticAlgorithm:
             best_score=float(scores[best]),
             evaluations=len(genes),
         )
-        self._record(state)
+        self.record_history(state)
         return state
 
     # -- one generation -------------------------------------------------------------
@@ -369,7 +370,7 @@ class GeneticAlgorithm:
         if len(state.islands) > 1 and state.since_migration >= state.migration_interval:
             self._migrate(state)
         self._adapt_migration(state)
-        self._update_best(state)
+        self.update_best(state)
         state.since_local += 1
         every = self.settings.local_every
         if every and state.since_local >= every and len(state.history) >= every:
@@ -381,7 +382,7 @@ class GeneticAlgorithm:
                 self._local_step(state)
                 state.since_local = 0
         state.rng_state = rng.bit_generator.state
-        self._record(state)
+        self.record_history(state)
         return state
 
     def cma_stage(
@@ -393,7 +394,7 @@ class GeneticAlgorithm:
         seed_islands(self, state, progress)
 
     @staticmethod
-    def _update_best(state: GAState) -> None:
+    def update_best(state: GAState) -> None:
         """Take the islands' best into the run's best if it is better."""
         isl = min(state.islands, key=lambda i: float(i.scores.min()))
         j = int(np.argmin(isl.scores))
@@ -519,7 +520,8 @@ class GeneticAlgorithm:
         else:
             state.migration_interval = max(5, state.migration_interval - 1)
 
-    def _record(self, state: GAState) -> None:
+    def record_history(self, state: GAState) -> None:
+        """Append the generation's row (best, per-island best/mean/worst, evaluations)."""
         row: dict[str, float] = {"generation": float(state.generation), "best": state.best_score}
         for i, isl in enumerate(state.islands):
             row[f"island{i}_best"] = float(isl.scores.min())
