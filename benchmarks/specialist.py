@@ -17,7 +17,10 @@ for the same generations); ``--first N`` stops after N of the picked cases.
 instead (:func:`gflqr_cas.cmaes.cma_search`, N evaluations, odd-symmetric genome; a
 specialist's case costs one closed-loop run, so 40 specialists at N = 20,000 cost
 about what 20,000 evaluations of the generalist do). ``--tree fine`` bounds the
-``fine`` tree (:data:`gflqr_cas.fuzzy.TREES`) instead of the paper's.
+``fine`` tree (:data:`gflqr_cas.fuzzy.TREES`) instead of the paper's. ``--config F``
+takes the arm and run settings of a config file, e.g. ``[sim] delay_steps = 1,
+settling = "hold"``: the bound under deployment settings, against the baseline
+re-optimised under them (docs/conventions.md §9).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import numpy as np
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
 from gflqr_cas.cmaes import cma_search
+from gflqr_cas.config import load_config
 from gflqr_cas.dynamics import build_system
 from gflqr_cas.fuzzy import tree_shape
 from gflqr_cas.genome import Genome
@@ -55,8 +59,9 @@ def main() -> None:
     ap.add_argument(
         "--symmetry", default="odd", help="Genome of the CMA-ES specialists [odd]."
     )
+    ap.add_argument("--config", help="A config file: its [plant] and [sim] (e.g. hold, delay).")
     args = ap.parse_args()
-    system = build_system()
+    system = build_system(load_config(args.config))
     cases = training_cases()
     base = compute_baseline(system, cases)
     shape = tree_shape(args.tree)

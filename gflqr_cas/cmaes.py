@@ -144,6 +144,7 @@ def cma_search(
     CMAOutcome
     """
     import cma
+    from threadpoolctl import threadpool_limits
 
     if strategies < 1 or strategies & (strategies - 1):
         raise ValueError(f"strategies must be a power of two, got {strategies}")
@@ -170,7 +171,29 @@ def cma_search(
     def snap(x: np.ndarray) -> np.ndarray:
         return np.clip(np.rint(x), 0, top).astype(np.int64)
 
-    alive = [_Strategy(make, i, int(popsize)) for i in range(strategies)]
+    # CMA-ES decomposes its covariance (an eigh of n_genes²) every iteration. Threaded
+    # BLAS buys nothing at this size and, when the cores are busy (the engine's threads,
+    # other jobs), costs up to 15x (25 ms against 1.8 ms for 116 genes on this project's
+    # 2-core machine); one thread also makes the stage independent of the core count.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _race(
+            make, snap, evaluate, rank, progress, evaluations, strategies, int(popsize), keep
+        )
+
+
+def _race(
+    make: Callable[[int, int], Any],
+    snap: Callable[[np.ndarray], np.ndarray],
+    evaluate: Callable[[np.ndarray], np.ndarray],
+    rank: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None,
+    progress: Callable[[int, int, float], None] | None,
+    evaluations: int,
+    strategies: int,
+    popsize: int,
+    keep: int,
+) -> CMAOutcome:
+    """The successive-halving race of :func:`cma_search` (its arguments, prepared)."""
+    alive = [_Strategy(make, i, popsize) for i in range(strategies)]
     phases = strategies.bit_length()  # log2(strategies) + 1
     archive = _Archive(keep)
     done = 0
