@@ -20,12 +20,15 @@ about what 20,000 evaluations of the generalist do). ``--tree fine`` bounds the
 ``fine`` tree (:data:`gflqr_cas.fuzzy.TREES`) instead of the paper's. ``--config F``
 takes the arm and run settings of a config file, e.g. ``[sim] delay_steps = 1,
 settling = "hold"``: the bound under deployment settings, against the baseline
-re-optimised under them (docs/conventions.md §9).
+re-optimised under them (docs/conventions.md §9). ``--out F`` (with ``--all``) writes the
+per-case bound as a file (:mod:`gflqr_cas.bound`) that ``gflqr-cas report --bound F``
+states beside a controller's score.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import replace
 
@@ -33,9 +36,11 @@ import numpy as np
 
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
+from gflqr_cas.bound import SpecialistBound, save_bound
 from gflqr_cas.cmaes import cma_search
 from gflqr_cas.config import load_config
 from gflqr_cas.dynamics import build_system
+from gflqr_cas.files import check_output_path
 from gflqr_cas.fuzzy import tree_shape
 from gflqr_cas.genome import Genome
 from gflqr_cas.loop import ClosedLoop
@@ -60,7 +65,12 @@ def main() -> None:
         "--symmetry", default="odd", help="Genome of the CMA-ES specialists [odd]."
     )
     ap.add_argument("--config", help="A config file: its [plant] and [sim] (e.g. hold, delay).")
+    ap.add_argument("--out", help="With --all: write the bound file (gflqr_cas.bound).")
     args = ap.parse_args()
+    if args.out and not args.all:
+        ap.error("--out needs --all (a bound over every case)")
+    if args.out:
+        check_output_path(args.out)  # refuse a planted link before hours of work
     system = build_system(load_config(args.config))
     cases = training_cases()
     base = compute_baseline(system, cases)
@@ -128,6 +138,23 @@ def main() -> None:
         if general is not None:
             line += f"; controller {np.mean(general):.4f}, {int(np.sum(general < 1.0))} below 1"
         print(line)
+        if args.out:
+            search = (
+                f"CMA-ES, {args.cma:,} evaluations, {args.symmetry} genome"
+                if args.cma
+                else f"island GA 4 x 32, {args.generations} generations"
+                + (f", sweep every {args.local_every}" if args.local_every else "")
+            )
+            bound = SpecialistBound(
+                tree=args.tree,
+                baseline_key=base.key,
+                labels=tuple(c.label for c in cases),
+                ratios=per_case,
+                method=f"one specialist per mirror class ({len(rep)} of {len(cases)} cases), "
+                f"trained on that case alone: {search}",
+                command="python benchmarks/specialist.py " + " ".join(sys.argv[1:]),
+            )
+            print(f"wrote {save_bound(bound, args.out)}")
 
 
 if __name__ == "__main__":
