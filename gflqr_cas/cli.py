@@ -416,6 +416,13 @@ def robustness(
     type=click.Path(),
     help="A certificate folder (gflqr-cas verify -o DIR): adds its checks and a link.",
 )
+@click.option(
+    "--bound",
+    "bound_path",
+    type=click.Path(),
+    help="A specialist bound file (benchmarks/specialist.py --all --out F); default: the "
+    "package's for this tree and baseline, if one ships.",
+)
 def report(
     run_dir: str,
     rob_dir: str | None,
@@ -423,12 +430,19 @@ def report(
     out_dir: str | None,
     dep_dir: str | None,
     verify_dir: str | None,
+    bound_path: str | None,
 ) -> int:
     """One Markdown and one self-contained HTML report of a run."""
     from .jobs.report import report as job
 
     md, page = job(
-        run_dir, out_dir, rob_dir, ctrl_path, deployment_dir=dep_dir, verify_dir=verify_dir
+        run_dir,
+        out_dir,
+        rob_dir,
+        ctrl_path,
+        deployment_dir=dep_dir,
+        verify_dir=verify_dir,
+        bound_path=bound_path,
     )
     click.echo(f"markdown = {md}")
     click.echo(f"html = {page}")

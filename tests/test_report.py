@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import csv
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gflqr_cas import baseline
@@ -115,3 +117,46 @@ def test_report_links_a_certificate_and_labels_units(run_dir, tmp_path, monkeypa
     assert "J / J_LQR* [-]" in md and "IAC1 GF-LQR [N·m·s]" in md
     assert "mirror-image pairs" in md and "cache key" in md
     assert main(["report", str(run_dir), "-o", str(out), "--verify", str(tmp_path / "no")]) == 1
+
+
+def test_report_states_a_bound_file_and_refuses_one_of_another_baseline(
+    run_dir, tmp_path, monkeypatch, capsys
+) -> None:
+    from gflqr_cas.bound import SpecialistBound, save_bound
+    from gflqr_cas.dynamics import build_system
+    from gflqr_cas.scenarios import training_cases
+
+    monkeypatch.setattr(
+        baseline, "compute_baseline", lambda system, cases: compute_baseline(system, cases, CHEAP)
+    )
+    cases = training_cases()
+    key = compute_baseline(build_system(), cases, CHEAP).key
+    ratios = np.linspace(0.7, 0.9, len(cases))
+    bound = SpecialistBound("paper", key, tuple(c.label for c in cases), ratios, "m", "cmd x")
+    path = save_bound(bound, tmp_path / "bound.json")
+    out = tmp_path / "report"
+    assert main(["report", str(run_dir), "-o", str(out), "--bound", str(path)]) == 0
+    md = (out / "report.md").read_text()
+    assert "## What the tree can do" in md and f"**{ratios.mean():.4f}**" in md
+    with (out / "per_case.csv").open(newline="") as fh:
+        rows = {int(r["case"]): float(r["ratio"]) for r in csv.DictReader(fh)}
+    gap = np.array([rows[i] for i in range(len(cases))]) - ratios
+    section = md.split("## What the tree can do")[1].split("\n## ")[0]
+    listed = [r.split("|")[1:6] for r in section.splitlines() if r.startswith("| ") and "->" in r]
+    assert len(listed) == 5
+    for case, label, ratio, spec, g in listed:
+        i = int(case)
+        assert label.strip() == cases[i].label and float(spec) == round(ratios[i], 4)
+        # The per-case CSV (rounded) gives the same ratio and gap: the widest five.
+        assert float(ratio) == pytest.approx(rows[i], rel=1e-3)
+        assert float(g) == pytest.approx(gap[i], abs=1e-3 * max(1.0, abs(gap[i])))
+    assert min(float(r[4]) for r in listed) >= np.sort(gap)[-5] * (1 - 1e-3) - 1e-3
+    # A bound of another baseline is refused by name, and no report is written.
+    other = SpecialistBound("paper", "0000", bound.labels, ratios, "m", "cmd")
+    save_bound(other, tmp_path / "other.json")
+    out2 = tmp_path / "report2"
+    args = ["report", str(run_dir), "-o", str(out2), "--bound", str(tmp_path / "other.json")]
+    assert main(args) == 1
+    assert "computed against baseline 0000" in capsys.readouterr().err
+    assert not (out2 / "report.md").exists()
+

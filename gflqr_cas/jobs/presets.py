@@ -10,14 +10,13 @@ from __future__ import annotations
 #: Preset name to the GASettings fields it sets (the others keep their defaults).
 PRESETS: dict[str, dict[str, int | str | bool]] = {
     # The default run (docs/design.md, "Training search: what bought what"): a CMA-ES
-    # stage of 240,000 evaluations on the odd-symmetric genome (rounded to the grid),
-    # two instances raced for the first half (one unlucky start stalled at 0.93 where
-    # another seed reached 0.862), whose best chromosomes seed the paper's island GA
-    # at paper island size for 40 generations, scored on one case per mirror class
-    # (0.47 of the CPU time of 88 cases), with a coordinate-descent polish of the run's
-    # best when the GA crawls.
-    # The GA-only default of before (300 generations) ended at 0.903 on seed 0; CMA-ES
-    # reached 0.865 in 150,000 evaluations on the same seed (docs/design.md).
+    # stage of 480,000 evaluations on the odd-symmetric genome (rounded to the grid),
+    # four instances raced by successive halving (at 240,000 with two, seed 1 stalled
+    # at 0.877 where the others reached 0.862; with four it reaches 0.860), whose best
+    # chromosomes seed the paper's island GA at paper island size for 40 generations,
+    # scored on one case per mirror class (0.47 of the CPU time of 88 cases), with a
+    # coordinate-descent polish of the run's best when the GA crawls.
+    # The GA-only default of before (300 generations) ended at 0.903 on seed 0.
     "default": {
         "pop_size": 112,
         "islands": 4,
@@ -25,8 +24,8 @@ PRESETS: dict[str, dict[str, int | str | bool]] = {
         "symmetry": "odd",
         "mirror_cases": True,
         "local_every": 5,
-        "cma_evaluations": 240000,
-        "cma_strategies": 2,
+        "cma_evaluations": 480000,
+        "cma_strategies": 4,
     },
     # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
     # baseline for the paper's arm ships with the package), and below 1 (better than

@@ -74,24 +74,78 @@ def _mirror_pair(n_joints: int) -> str:
     )
 
 
-def _tree_line(shape: Any) -> list[str]:
-    """A line saying the tree is not the paper's, when it is not (docs/conventions.md §6)."""
+def _tree_name(shape: Any) -> str | None:
+    """The shape's name in :data:`gflqr_cas.fuzzy.TREES`, or ``None`` for another shape."""
     from ..fuzzy import TREES, TreeShape
 
     for name, fields in TREES.items():
         if shape == TreeShape(n_joints=shape.n_joints, **fields):
-            if name == "paper":
-                return []
-            return [
-                f"Tree: `{name}`, beyond the paper: the paper's rules and membership "
-                f"functions with consequents on {shape.n_q_levels:,} levels and bounds on "
-                f"a {shape.bound_grid:,}-point grid (docs/conventions.md §6).",
-                "",
-            ]
+            return name
+    return None
+
+
+def _tree_line(shape: Any) -> list[str]:
+    """A line saying the tree is not the paper's, when it is not (docs/conventions.md §6)."""
+    name = _tree_name(shape)
+    if name is not None:
+        if name == "paper":
+            return []
+        return [
+            f"Tree: `{name}`, beyond the paper: the paper's rules and membership "
+            f"functions with consequents on {shape.n_q_levels:,} levels and bounds on "
+            f"a {shape.bound_grid:,}-point grid (docs/conventions.md §6).",
+            "",
+        ]
     return [
         "Tree: not the paper's: "
         + ", ".join(f"{k} {v}" for k, v in vars(shape).items() if v is not None)
         + ".",
+        "",
+    ]
+
+
+def bound_section(
+    bound_path: str | Path | None, shape: Any, base: Any, rows: list[dict[str, Any]]
+) -> list[str]:
+    """"What the tree can do": the specialist bound (:mod:`gflqr_cas.bound`) and the gap.
+
+    From ``bound_path`` (refused by name if it is of another tree, baseline or case
+    list), else from the package's bound for this tree and baseline; nothing if none.
+    """
+    from ..bound import load_bound, shipped_bound
+
+    name = _tree_name(shape)
+    labels = [r["label"] for r in rows]
+    if bound_path is not None:
+        bound = load_bound(bound_path)
+        where = f"--bound '{bound_path}'"
+        bound.check_matches(name or "(not a named tree)", base.key, labels, where)
+    else:
+        found = shipped_bound(name, base.key) if name else None
+        if found is None or list(found.labels) != labels:
+            return []
+        bound = found
+    ratios = np.array([r["ratio"] for r in rows])
+    gap = ratios - bound.ratios
+    widest = [int(i) for i in np.argsort(-gap, kind="stable")[:5]]
+    return [
+        "## What the tree can do",
+        "",
+        f"One tree trained on each case alone (a specialist; {bound.method}) reaches a "
+        f"mean J / J_LQR* of **{bound.mean:.4f}** over the {len(rows)} cases, "
+        f"{bound.below_one} of them below 1. A single tree of this shape for all the "
+        "cases cannot do better on average, up to the specialists' own search shortfall: "
+        f"this controller's {ratios.mean():.4f} is {ratios.mean() - bound.mean:+.4f} from "
+        f"it. Measured with `{bound.command}`.",
+        "",
+        "| case | label | J / J_LQR* | specialist | gap |",
+        "|---|---|---|---|---|",
+        *[
+            f"| {i} | {labels[i]} | {ratios[i]:.4f} | {bound.ratios[i]:.4f} | {gap[i]:+.4f} |"
+            for i in widest
+        ],
+        "",
+        "The five cases furthest from their specialist.",
         "",
     ]
 
@@ -372,11 +426,14 @@ def report(
     *,
     deployment_dir: str | Path | None = None,
     verify_dir: str | Path | None = None,
+    bound_path: str | Path | None = None,
 ) -> tuple[Path, Path]:
     """``gflqr-cas report``: ``report.md``, ``report.html`` and ``per_case.csv``.
 
     ``deployment_dir`` (``robustness --deployment``'s folder) adds the table of
-    success rates under the deployment conditions. Returns the Markdown and HTML paths.
+    success rates under the deployment conditions; ``bound_path`` a specialist bound
+    (:mod:`gflqr_cas.bound`; by default the package's for this tree and baseline).
+    Returns the Markdown and HTML paths.
     """
     from ..files import check_output_path
 
@@ -393,6 +450,9 @@ def report(
     csv_path = check_output_path(out / "per_case.csv")
     ctrl, system = controller_and_system(ctrl_path)
     rows, base = per_case_table(system, ctrl)
+    # Before the figures: a bound of another tree, baseline or case list is refused
+    # before anything is written.
+    bound_lines = bound_section(bound_path, ctrl.shape, base, rows)
     figs = figures(ctrl_path, out, run, study, ctrl_system=(ctrl, system), base=base).made
     ratios = np.array([r["ratio"] for r in rows])
     rob, rob_text = _robustness_statistics(study)
@@ -431,6 +491,7 @@ def report(
         "|---|---|---|",
         *[f"| {a} | {b} | {c} |" for a, b, c in _headline(ratios, rob, system.n)],
         "",
+        *bound_lines,
     ]
     for name, title in (
         ("history", "Training history"),
