@@ -24,6 +24,10 @@ from .search import mirror_classes, representatives
 Map = Callable[..., Iterable[BatchResult]]
 
 
+#: Engine pieces per thread in a batch (:meth:`Evaluator._piece_size`).
+PIECES_PER_THREAD = 4
+
+
 class Evaluator:
     """Scores chromosomes: mean over cases of ``J / J_LQR*`` on the compiled engine.
 
@@ -87,9 +91,7 @@ class Evaluator:
         for engine, _ref, rep, column in self.conditions:
             n_cases = len(rep)
             n_runs = n_ind * n_cases
-            # Small batches (a local-search step) still use every thread; results do
-            # not depend on the chunking.
-            chunk = max(1, min(self.chunk, -(-n_runs // max(1, engine.threads))))
+            chunk = self._piece_size(n_runs, engine.threads)
             res = engine.run(
                 np.tile(self.x0[rep], (n_ind, 1)),
                 np.tile(self.xs[rep], (n_ind, 1)),
@@ -100,6 +102,24 @@ class Evaluator:
             )
             out.append((res, column, n_ind))
         return out
+
+    def _piece_size(self, n_runs: int, threads: int) -> int:
+        """Runs per engine piece; results do not depend on it (runs are independent).
+
+        On the engine's threads: equal pieces, a multiple of the threads in number and
+        at least ``PIECES_PER_THREAD`` per thread. Pieces of at most ``chunk`` runs
+        split ``n`` runs unevenly (1,024 + 1,024 + 832 runs over two threads left one
+        idle for a fifth of each CMA-ES batch), and runs differ in length (a hopeless
+        tree runs to ``t_max``, ten times a good one), so several smaller pieces per
+        thread, taken as threads free up, even the load out. With an injected ``map``
+        (a Dask cluster) each piece is a task: at most ``chunk`` runs, split over at
+        least ``threads`` pieces, as before.
+        """
+        t = max(1, threads)
+        if self.map is not None:
+            return max(1, min(self.chunk, -(-n_runs // t)))
+        pieces = t * max(PIECES_PER_THREAD, -(-n_runs // (t * self.chunk)))
+        return max(1, -(-n_runs // pieces))
 
     def _ratios(
         self, parts: list[tuple[BatchResult, np.ndarray, int]], field: str = "cost"

@@ -563,6 +563,37 @@ def test_mirror_cases_score_a_symmetric_tree_as_all_cases_do() -> None:
     np.testing.assert_allclose(got, want, rtol=1e-6)
 
 
+def test_engine_pieces_are_balanced_and_do_not_change_scores() -> None:
+    """Equal pieces, several per thread; the scores of one thread and of two alike."""
+    from gflqr_cas.baseline import compute_baseline
+    from gflqr_cas.dynamics import build_system
+    from gflqr_cas.fitness import PIECES_PER_THREAD
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.loop import ClosedLoop
+    from gflqr_cas.scenarios import training_cases
+    from gflqr_cas.training import Evaluator, seed_chromosomes
+
+    system = build_system()
+    cases = training_cases()[::11]
+    base = compute_baseline(system, cases)
+    shape = TreeShape()
+    loop = ClosedLoop.gflqr(system, shape)
+    two = Evaluator(system, shape, cases, base, engine=loop.engine(threads=2), chunk=1024)
+    for n_runs in (1, 7, 40, 1440, 2880, 20_000):
+        size = two._piece_size(n_runs, 2)
+        pieces = -(-n_runs // size)
+        assert size <= 1024 and pieces * size >= n_runs
+        # Every thread gets work and the pieces are as even as sizes allow.
+        assert pieces >= min(n_runs, 2 * PIECES_PER_THREAD)
+        assert (pieces - 1) * size < n_runs
+    # 2,880 runs (a CMA-ES batch of 72 trees on 40 cases) no longer make 1,024 + 1,024 +
+    # 832 over two threads: eight pieces of 360.
+    assert two._piece_size(2880, 2) == 360
+    genes = seed_chromosomes(shape, base, 4)
+    one = Evaluator(system, shape, cases, base, engine=loop.engine(threads=1))
+    np.testing.assert_array_equal(one.ratios(genes), two.ratios(genes))
+
+
 def test_memetic_run_resumes_bit_identically(tmp_path) -> None:
     """The local-search step (its trigger and 'polished' marks) survives a checkpoint."""
     toml = tmp_path / "meme.toml"
