@@ -131,10 +131,11 @@ def bound_section(
     return [
         "## What the tree can do",
         "",
-        f"One tree trained on each case alone (a specialist; {bound.method}) reaches a "
-        f"mean J / J_LQR* of **{bound.mean:.4f}** over the {len(rows)} cases, "
-        f"{bound.below_one} of them below 1. A single tree of this shape for all the "
-        "cases cannot do better on average, up to the specialists' own search shortfall: "
+        "A specialist is a tree of this shape trained on one case alone. The specialists "
+        f"({bound.method}) reach a mean J / J_LQR* of **{bound.mean:.4f}** over the "
+        f"{len(rows)} cases, {bound.below_one} of them below 1. A single tree of this "
+        "shape for all the cases cannot do better on average, up to the specialists' own "
+        "search shortfall: "
         f"this controller's {ratios.mean():.4f} is {ratios.mean() - bound.mean:+.4f} from "
         f"it. Measured with `{bound.command}`.",
         "",
