@@ -20,7 +20,10 @@ about what 20,000 evaluations of the generalist do). ``--tree fine`` bounds the
 ``fine`` tree (:data:`gflqr_cas.fuzzy.TREES`) instead of the paper's. ``--config F``
 takes the arm and run settings of a config file, e.g. ``[sim] delay_steps = 1,
 settling = "hold"``: the bound under deployment settings, against the baseline
-re-optimised under them (docs/conventions.md §9). ``--out F`` (with ``--all``) writes the
+re-optimised under them (docs/conventions.md §9). ``--start C`` starts every CMA-ES
+specialist from controller C's tree (scored first and kept, so each specialist is at
+least as good as C on its case; ``--sigma`` sets the initial step, a fraction of each
+gene's range). ``--out F`` (with ``--all``) writes the
 per-case bound as a file (:mod:`gflqr_cas.bound`) that ``gflqr-cas report --bound F``
 states beside a controller's score.
 """
@@ -66,6 +69,12 @@ def main() -> None:
     )
     ap.add_argument("--config", help="A config file: its [plant] and [sim] (e.g. hold, delay).")
     ap.add_argument("--out", help="With --all: write the bound file (gflqr_cas.bound).")
+    ap.add_argument("--sigma", type=float, default=0.3, help="CMA-ES initial step [0.3].")
+    ap.add_argument(
+        "--start",
+        help="CMA-ES specialists start from this controller's tree (default: the middle "
+        "of every gene's range); a specialist then only improves on it.",
+    )
     args = ap.parse_args()
     if args.out and not args.all:
         ap.error("--out needs --all (a bound over every case)")
@@ -91,11 +100,16 @@ def main() -> None:
         evaluate = Evaluator(system, shape, [cases[i]], one, engine=engine)
         if args.cma:
             genome = Genome(shape, args.symmetry)
+            start = None
+            if args.start:
+                start = genome.reduce(np.asarray(load_controller(args.start).genes)[None])[0]
             found = cma_search(
                 lambda g, ev=evaluate, gn=genome: ev(gn.expand(g)),
                 genome.gene_cardinality,
                 evaluations=args.cma,
                 seed=i,
+                start=start,
+                sigma=args.sigma,
             )
             best.append(float(found.scores[0]))
             print(
@@ -141,6 +155,8 @@ def main() -> None:
         if args.out:
             search = (
                 f"CMA-ES, {args.cma:,} evaluations, {args.symmetry} genome"
+                + (f", started from {args.start}" if args.start else "")
+                + (f", sigma {args.sigma:g}" if args.sigma != 0.3 else "")
                 if args.cma
                 else f"island GA 4 x 32, {args.generations} generations"
                 + (f", sweep every {args.local_every}" if args.local_every else "")

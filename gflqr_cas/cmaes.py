@@ -103,6 +103,7 @@ def cma_search(
     strategies: int = 1,
     rank: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
     progress: Callable[[int, int, float], None] | None = None,
+    start: np.ndarray | None = None,
 ) -> CMAOutcome:
     """Minimise ``evaluate`` over integer chromosomes with raced, restarted CMA-ES.
 
@@ -138,6 +139,9 @@ def cma_search(
         second array (e.g. a smoothed cost) while the archive keeps the first.
     progress : callable, optional
         ``progress(evaluations_done, budget, best_score)`` after every iteration.
+    start : numpy.ndarray of int, optional
+        A chromosome to start every instance from (default: the middle of every
+        gene's range), e.g. a trained tree that a specialist refines.
 
     Returns
     -------
@@ -151,6 +155,12 @@ def cma_search(
     card = np.asarray(cardinality, dtype=np.int64)
     top = (card - 1).astype(float)
     integer = [int(i) for i in np.flatnonzero(card <= INTEGER_LEVELS)]
+    if start is None:
+        mean0 = top / 2.0
+    else:
+        mean0 = np.asarray(start, dtype=float).reshape(-1)
+        if mean0.shape != top.shape or np.any(mean0 < 0) or np.any(mean0 > top):
+            raise ValueError("start must be a chromosome of this genome (one gene per level)")
 
     def make(offset: int, pop: int) -> Any:
         opts: dict[str, object] = {
@@ -166,7 +176,7 @@ def cma_search(
         }
         if pop:
             opts["popsize"] = pop
-        return cma.CMAEvolutionStrategy(list(top / 2.0), float(sigma), opts)
+        return cma.CMAEvolutionStrategy(list(mean0), float(sigma), opts)
 
     def snap(x: np.ndarray) -> np.ndarray:
         return np.clip(np.rint(x), 0, top).astype(np.int64)
@@ -176,8 +186,28 @@ def cma_search(
     # other jobs), costs up to 15x (25 ms against 1.8 ms for 116 genes on this project's
     # 2-core machine); one thread also makes the stage independent of the core count.
     with threadpool_limits(limits=1, user_api="blas"):
+        archive = _Archive(keep)
+        done, best = 0, np.inf
+        if start is not None:
+            # The start is scored and kept: a refinement never ends worse than it began.
+            first = snap(mean0)[None]
+            score0 = np.asarray(evaluate(first), dtype=float)
+            if np.isfinite(score0[0]):
+                archive.add(first, score0)
+                best = float(score0[0])
+            done = 1
         return _race(
-            make, snap, evaluate, rank, progress, evaluations, strategies, int(popsize), keep
+            make,
+            snap,
+            evaluate,
+            rank,
+            progress,
+            evaluations,
+            strategies,
+            int(popsize),
+            archive,
+            done,
+            best,
         )
 
 
@@ -190,15 +220,14 @@ def _race(
     evaluations: int,
     strategies: int,
     popsize: int,
-    keep: int,
+    archive: _Archive,
+    done: int,
+    best: float,
 ) -> CMAOutcome:
     """The successive-halving race of :func:`cma_search` (its arguments, prepared)."""
     alive = [_Strategy(make, i, popsize) for i in range(strategies)]
     phases = strategies.bit_length()  # log2(strategies) + 1
-    archive = _Archive(keep)
-    done = 0
     history: list[tuple[int, float]] = []
-    best = np.inf
     while done < evaluations:
         # Successive halving: phase k (log2 of the instances stopped so far) ends at
         # (k + 1) / phases of the budget, and then the worse half stops.

@@ -54,6 +54,30 @@ def test_same_seed_same_result_another_seed_another_path() -> None:
     assert a.history != c.history
 
 
+def test_a_start_is_scored_kept_and_refined() -> None:
+    """From a start, the search begins there, keeps it, and can only end better."""
+    start = np.array([0, 0, 0, 6, 0, 6, 5, 75])
+    middle = (CARD - 1) / 2.0
+    seen: list[np.ndarray] = []
+
+    def evaluate(g: np.ndarray) -> np.ndarray:
+        seen.append(np.atleast_2d(g).copy())
+        return _coupled(g)
+
+    out = cma_search(evaluate, CARD, evaluations=60, seed=0, start=start, sigma=0.05)
+    assert np.array_equal(seen[0], start[None])  # the start itself, scored first
+    assert out.scores[0] <= _coupled(start)[0]
+    # The first population is sampled round the start, not round the middle.
+    first = seen[1][:, 6:].astype(float)
+    assert np.abs(first - start[6:]).mean() < 0.25 * np.abs(first - middle[6:]).mean()
+    # A start that is no chromosome of this genome is refused.
+    bad = np.array([5, 0, 0, 0, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match="start must be a chromosome"):
+        cma_search(_coupled, CARD, evaluations=10, seed=0, start=bad)
+    with pytest.raises(ValueError, match="start must be a chromosome"):
+        cma_search(_coupled, CARD, evaluations=10, seed=0, start=start[:3])
+
+
 def test_rank_steers_the_search_while_the_archive_keeps_true_scores() -> None:
     """Ranking by another function moves the search there; archived scores stay true."""
     other = np.array([2, 0, 5, 0, 6, 1, 70, 3])
