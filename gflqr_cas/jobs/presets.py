@@ -10,9 +10,10 @@ from __future__ import annotations
 #: Preset name to the GASettings fields it sets (the others keep their defaults).
 PRESETS: dict[str, dict[str, int | str | bool]] = {
     # The default run (docs/design.md, "Training search: what bought what"): a CMA-ES
-    # stage of 480,000 evaluations on the odd-symmetric genome (rounded to the grid),
+    # stage of 400,000 evaluations on the odd-symmetric genome (rounded to the grid),
     # four instances raced by successive halving (at 240,000 with two, seed 1 stalled
-    # at 0.877 where the others reached 0.862; with four it reaches 0.860), whose best
+    # at 0.877 where the others reached 0.862; with four at 480,000 it reached 0.860,
+    # but that run took 15.4 min on 2 idle cores, over the 15 allowed), whose best
     # chromosomes seed the paper's island GA at paper island size for 40 generations,
     # scored on one case per mirror class (0.47 of the CPU time of 88 cases), with a
     # coordinate-descent polish of the run's best when the GA crawls.
@@ -24,7 +25,7 @@ PRESETS: dict[str, dict[str, int | str | bool]] = {
         "symmetry": "odd",
         "mirror_cases": True,
         "local_every": 5,
-        "cma_evaluations": 480000,
+        "cma_evaluations": 400000,
         "cma_strategies": 4,
     },
     # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
