@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+import math
 import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -23,6 +24,7 @@ import numpy as np
 
 from .dynamics import System
 from .engine import Engine, cache_dir
+from .errors import ConfigError
 from .loop import BatchResult, ClosedLoop
 from .scenarios import Case, case_arrays, training_cases
 
@@ -49,6 +51,13 @@ class BaselineSettings:
     ``smooth``, CMA-ES ranks candidates by J with the settling time interpolated
     between samples (``BatchResult.cost_smooth``), which removes the ``dt`` steps
     that make the sampled J a staircase; the result is the best sampled J found.
+
+    ``omega`` > 0 adds one point to the grid's: the inertia-scaled weights of
+    :func:`gflqr_cas.scenarios.inertia_scaled_log10_q` at that bandwidth (rad/s),
+    clipped to the box. The grid has ``grid^(2n)`` points for ``n`` joints, so a
+    6-joint arm can afford ``grid = 2`` at most, whose corners are poor starts; the
+    inertia-scaled point is a start that settles (docs/design.md, "6- and 7-joint
+    arms"). ``0`` (the default) adds nothing.
     """
 
     grid: int = 7
@@ -65,6 +74,7 @@ class BaselineSettings:
     polish_generations: int = 40
     polish_sigma: float = 0.3
     seed: int = 1
+    omega: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("grid", "starts", "popsize", "generations", "ipop", "max_ipop"):
@@ -75,6 +85,8 @@ class BaselineSettings:
             raise ValueError(f"baseline popsize must be at least 2, got {self.popsize}")
         if self.polish_generations < 0 or self.rounds < 0:
             raise ValueError("baseline polish_generations and rounds must be >= 0")
+        if not (isinstance(self.omega, (int, float)) and 0.0 <= self.omega < math.inf):
+            raise ValueError(f"baseline omega must be a finite number >= 0, got {self.omega!r}")
 
     @property
     def progress_total(self) -> int:
@@ -206,12 +218,28 @@ SHIPPED_OTHERS = (
 )
 
 
+#: Settings added after tables were shipped: hashed only when not at their defaults,
+#: so every key computed before they existed still names the same table.
+_ADDED_LATER = ("omega",)
+#: Most points of the initial grid scan (per case): ``grid^(2n)`` grows with the joints.
+MAX_GRID_POINTS = 1_000_000
+
+
+def _key_settings(settings: BaselineSettings) -> dict[str, Any]:
+    data = asdict(settings)
+    default = BaselineSettings()
+    for name in _ADDED_LATER:
+        if data[name] == getattr(default, name):
+            del data[name]
+    return data
+
+
 def baseline_key(system: System, cases: list[Case], settings: BaselineSettings) -> str:
     """Cache key: algorithm version, model hash, settings, cases and optimiser settings."""
     parts = [
         f"baseline-v{ALGORITHM_VERSION}",
         system.arm.urdf_sha256,
-        json.dumps(asdict(settings), sort_keys=True),
+        json.dumps(_key_settings(settings), sort_keys=True),
         json.dumps([[*c.x0.tolist(), *c.xstar.tolist()] for c in cases]),
     ]
     return system.cfg.digest(*parts)
@@ -313,9 +341,16 @@ def optimise(
     every round counted; rounds that no case needs are skipped at the end), measured
     by the runs the slowest active case has used.
     """
+    nq = 2 * system.n
+    if settings.grid**nq > MAX_GRID_POINTS:
+        raise ConfigError(
+            f"baseline grid = {settings.grid} gives {settings.grid}^{nq} = "
+            f"{settings.grid**nq:,} grid points per case for a {system.n}-joint arm (at most "
+            f"{MAX_GRID_POINTS:,}): give a smaller --grid (e.g. 2, with --omega for a start "
+            f"that settles)"
+        )
     eng = engine or static_lqr_engine(system)
     lo, hi = system.cfg.lqr.q_log10_min, system.cfg.lqr.q_log10_max
-    nq = 2 * system.n
     n_cases = len(cases)
     x0, xs = case_arrays(cases)
     ones = np.ones(eng.nplant)
@@ -323,6 +358,11 @@ def optimise(
     # 1. Coarse grid: robust starting points on a rugged (settling-time) landscape.
     axis = np.linspace(lo, hi, settings.grid)
     grid = np.array(list(itertools.product(axis, repeat=nq)))
+    if settings.omega > 0:
+        from .scenarios import inertia_scaled_log10_q
+
+        point = np.clip(inertia_scaled_log10_q(system, settings.omega), lo, hi)
+        grid = np.vstack([grid, point])
     g = len(grid)
     res = eng.run(np.repeat(x0, g, 0), np.repeat(xs, g, 0), np.tile(10.0**grid, (n_cases, 1)), ones)
     costs = res.cost.reshape(n_cases, g)

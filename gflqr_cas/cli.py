@@ -179,6 +179,12 @@ def simulate(
 @click.option("--polish-generations", type=int, help="Final local CMA-ES generations [40].")
 @click.option("--no-pool", is_flag=True, help="Do not share winning weights between cases.")
 @click.option("--seed", type=int, help="Optimiser seed [1].")
+@click.option(
+    "--omega",
+    type=float,
+    help="Also start from the inertia-scaled weights at this bandwidth in rad/s (for arms "
+    "of many joints, whose grid is coarse) [0: not].",
+)
 @click.option("--csv", "csv_path", type=click.Path(), help="Write the table as CSV here.")
 @click.option("--no-cache", is_flag=True, help="Recompute even if a cached baseline exists.")
 @click.option(

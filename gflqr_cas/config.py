@@ -93,7 +93,10 @@ class CasesConfig:
     """The training cases (docs/conventions.md §3), angles in degrees.
 
     Targets are the grid ``theta1_targets x theta2_targets`` minus any target equal
-    to the start; angles are not wrapped.
+    to the start; angles are not wrapped. ``targets``, when not empty, lists the
+    targets instead (one angle per joint each; the grids are then not used): for an
+    arm of many joints, whose full grid would be ``len(theta2_targets)^(n-1)`` times
+    larger (docs/conventions.md §3).
     """
 
     starts: tuple[tuple[float, float], ...] = ((0.0, 0.0), (180.0, 0.0))
@@ -109,6 +112,7 @@ class CasesConfig:
         135.0,
         180.0,
     )
+    targets: tuple[tuple[float, ...], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -181,6 +185,7 @@ def _numbers(where: str, value: Any, n: int | None = None) -> tuple[float, ...]:
 #: Settings that :meth:`Config.digest` hashes only when not at their defaults.
 _ADDED_LATER: dict[str, tuple[str, ...]] = {
     "sim": ("delay_steps", "settling", "hold_time", "initial_torque"),
+    "cases": ("targets",),
 }
 
 
@@ -207,6 +212,13 @@ def _coerce(section: str, name: str, value: Any, default: Any) -> Any:
         return _numbers(where, value, 3)
     if (section, name) == ("plant", "tau_max"):
         return _numbers(where, value)
+    if (section, name) == ("cases", "targets"):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(
+                f"{where} must be a list of targets (one angle per joint), got {value!r}"
+            )
+        n = len(value[0]) if value and isinstance(value[0], (list, tuple)) else None
+        return tuple(_numbers(f"{where}[{i}]", v, n) for i, v in enumerate(value))
     if (section, name) == ("cases", "starts"):
         if not isinstance(value, (list, tuple)) or not value:
             raise ConfigError(
@@ -334,6 +346,13 @@ def validate(cfg: Config) -> None:
     for name in ("theta1_targets", "theta2_targets"):
         if not getattr(c, name):
             raise ConfigError(f"[cases] {name} must not be empty")
+    n = len(c.starts[0])
+    for i, target in enumerate(c.targets):
+        if len(target) != n:
+            raise ConfigError(
+                f"[cases] targets[{i}] has {len(target)} angles, the starts {n}: give one "
+                f"angle per joint, got {list(target)!r}"
+            )
 
 
 def _finite_number(v: object) -> bool:

@@ -94,7 +94,8 @@ def training_cases(cfg: CasesConfig | None = None, n_joints: int | None = None) 
     """The cases of a ``[cases]`` table; the defaults are the paper's 88.
 
     The table's grids are ``theta1_targets`` for joint 1 and ``theta2_targets`` for
-    every other joint (the starts fix the number of joints), so a ``[cases]`` table
+    every other joint, unless it lists its ``targets`` (:func:`listed_cases`); the
+    starts fix the number of joints, so a ``[cases]`` table
     with 3-angle starts describes a 3-joint set: with ``theta2_targets = [-90, 0,
     90]`` it is the named set ``"planar3dof"``, with the default grids the 808 cases
     of ``"planar3dof-grid45"`` (:func:`case_set`).
@@ -118,8 +119,42 @@ def training_cases(cfg: CasesConfig | None = None, n_joints: int | None = None) 
             f"[cases] starts have {n} angles but the arm has {n_joints} joints: give "
             f"{n_joints}-angle starts in [cases] (e.g. {tuple([0.0] * n_joints)})"
         )
+    starts = tuple(tuple(s) for s in cfg.starts)
+    if cfg.targets:
+        return listed_cases(starts, cfg.targets)
     grids = (tuple(cfg.theta1_targets),) + (tuple(cfg.theta2_targets),) * (n - 1)
-    return grid_cases(tuple(tuple(s) for s in cfg.starts), grids)
+    return grid_cases(starts, grids)
+
+
+def listed_cases(
+    starts: tuple[tuple[float, ...], ...], targets: tuple[tuple[float, ...], ...]
+) -> list[Case]:
+    """Every start paired with every listed target, except itself (``[cases] targets``).
+
+    Angles in degrees, one per joint; indexed start by start, targets in the listed
+    order. For a 6-joint arm, :func:`reach_cases` written out is such a list.
+
+    Raises
+    ------
+    ConfigError
+        If a start or a target does not have the first start's number of angles.
+    """
+    n = len(starts[0])
+    for what, rows in (("start", starts), ("target", targets)):
+        for row in rows:
+            if len(row) != n:
+                raise ConfigError(
+                    f"[cases] {what} {tuple(row)} has {len(row)} angles, the first start {n}"
+                )
+    cases: list[Case] = []
+    for start in starts:
+        for target in targets:
+            if np.allclose(target, start):
+                continue
+            cases.append(
+                Case(len(cases), np.radians(np.array(start, float)), np.radians(np.array(target)))
+            )
+    return cases
 
 
 @dataclass(frozen=True)

@@ -129,6 +129,7 @@ def baseline(
     polish_generations: int | None = None,
     pool: bool = True,
     seed: int | None = None,
+    omega: float | None = None,
     csv_path: str | Path | None = None,
     cache: bool = True,
     config_path: str | None = None,
@@ -160,6 +161,7 @@ def baseline(
         "generations": generations,
         "polish_generations": polish_generations,
         "seed": seed,
+        "omega": omega,
     }
     if seed is not None and seed < 0:
         raise ConfigError(f"--seed must be a non-negative integer, got {seed}")
