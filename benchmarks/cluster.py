@@ -2,7 +2,7 @@
 
 Run by hand (not in CI), from the repository root::
 
-    python benchmarks/cluster.py [--arm planar3dof|paper] [--population 48] [--workers 2]
+    python benchmarks/cluster.py [--arm planar3dof|paper|ur5] [--population 48] [--workers 2]
 
 It scores the same batch of chromosomes (the GA's unit of work: one
 chromosome over the training cases, one case per mirror class where
@@ -15,7 +15,8 @@ ways, each timed after one warm-up batch:
   processes of one thread each (the path of ``train --dask``), which pickles the
   engine as its C source and ships chunks of runs to the workers.
 
-The batch is the shipped 3-joint controller with a few genes of each copy redrawn
+The batch is the arm's shipped controller (``models/gflqr_<arm>.json``; the paper's
+arm: ``gflqr_planar2dof``) with a few genes of each copy redrawn
 (``--mutations``; a late GA population, whose runs settle in about 100 steps), or with
 ``--random`` uniformly random chromosomes (most run to ``t_max``: several times slower).
 It prints evaluations/s of each, checks that the three give the same scores (bit for
@@ -40,6 +41,7 @@ from gflqr_cas.fitness import Evaluator
 from gflqr_cas.fuzzy import TreeShape
 from gflqr_cas.genome import random_genes
 from gflqr_cas.jobs.presets import PRESETS
+from gflqr_cas.jobs.train import TrainRequest, run_tree_shape
 from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.robot import PLANAR3DOF_URDF
 from gflqr_cas.scenarios import training_cases
@@ -47,15 +49,21 @@ from gflqr_cas.scenarios import training_cases
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def arm(name: str) -> System:
-    """The paper's arm, or the 3-joint arm with its shipped cases (models/planar3dof.toml)."""
+def arm(name: str) -> tuple[System, TreeShape]:
+    """The paper's arm, or an arm with its shipped cases and tree (``models/<name>.toml``).
+
+    ``planar3dof``: the 3-joint arm; ``ur5``: the 6-joint UR5 with its 14 reach cases
+    and the tree's widened bound range (its ``[train]`` table).
+    """
     if name == "paper":
-        return build_system(Config())
-    cfg = load_config(ROOT / "models" / "planar3dof.toml")
+        return build_system(Config()), TreeShape()
+    toml = ROOT / "models" / f"{name}.toml"
+    cfg = load_config(toml)
     # The toml names the URDF relative to the repository root; the package's copy is it.
-    if not Path(str(cfg.plant.urdf)).is_file():
+    if name == "planar3dof" and not Path(str(cfg.plant.urdf)).is_file():
         cfg = replace(cfg, plant=replace(cfg.plant, urdf=str(PLANAR3DOF_URDF)))
-    return build_system(cfg)
+    system = build_system(cfg)
+    return system, run_tree_shape(TrainRequest(config_path=str(toml)), system.n)
 
 
 def timed(evaluator: Evaluator, genes: np.ndarray, repeats: int) -> tuple[float, np.ndarray]:
@@ -79,7 +87,7 @@ def evaluations(preset: str) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--arm", default="planar3dof", choices=("planar3dof", "paper"))
+    ap.add_argument("--arm", default="planar3dof", choices=("planar3dof", "paper", "ur5"))
     ap.add_argument("--population", type=int, default=48, help="chromosomes per batch")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=2)
@@ -92,9 +100,8 @@ def main() -> None:
 
     from gflqr_cas.distributed import dask_map
 
-    system = arm(args.arm)
-    shape = TreeShape(n_joints=system.n)
-    cases = training_cases(system.cfg.cases)
+    system, shape = arm(args.arm)
+    cases = training_cases(system.cfg.cases, n_joints=system.n)
     base = compute_baseline(system, cases)
     rng = np.random.default_rng(args.seed)
     genes = np.array([random_genes(shape, rng) for _ in range(args.population)])

@@ -215,6 +215,7 @@ SHIPPED = "data/baseline_planar2dof.json"
 SHIPPED_OTHERS = (
     "data/baseline_planar2dof_hold_delay1.json",
     "data/baseline_planar3dof.json",
+    "data/baseline_ur5.json",
 )
 
 

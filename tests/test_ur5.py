@@ -124,3 +124,18 @@ def test_baseline_omega_is_hashed_only_when_set() -> None:
     assert _key_settings(BaselineSettings(omega=6.0))["omega"] == 6.0
     with pytest.raises(ValueError, match="baseline omega must be a finite number >= 0"):
         BaselineSettings(omega=-1.0)
+
+
+def test_ur5_default_baseline_is_the_shipped_table() -> None:
+    """``baseline``/``train --config models/ur5.toml`` find the shipped table, not a grid of
+    7^12 points: its key, recomputed from its own settings, is its key."""
+    from gflqr_cas.baseline import SHIPPED_OTHERS, compute_baseline, default_settings
+
+    assert "data/baseline_ur5.json" in SHIPPED_OTHERS
+    system = build_system(load_config(MODELS / "ur5.toml"))
+    cases = training_cases(system.cfg.cases, n_joints=system.n)
+    settings = default_settings(system, cases)
+    assert (settings.grid, settings.omega) == (1, 6.0)
+    base = compute_baseline(system, cases)  # the shipped table (or its cached copy)
+    assert base.success.all() and len(base.cost) == 14
+    assert base.log10_q.min() < -2.0  # outside the default box: the wrist's weights
