@@ -1,8 +1,14 @@
-"""Cost of the closed loop as the joints grow: 2 (paper), 3 (planar3dof) and 6 (erd:ur5).
+"""Cost of the closed loop as the joints grow: 2 (paper), 3, 6 (erd:ur5) and 7 (erd:xarm7).
 
 Run by hand (not in CI), single-threaded BLAS for a fair reference::
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/joints.py [--arms 2,3,6] [--fresh-cache]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/joints.py [--arms 2,3,6,7] [--laws static,gflqr]
+        [--fresh-cache]
+
+The 7-joint arm is example-robot-data's xArm7 as it is (7 revolute joints, zero
+gravity, URDF efforts); its reach cases (``scenarios.reach_cases(7)``) take joint 4 to
+−45°, past its URDF lower limit of −11° (the dynamics do not model position limits;
+the cases time a step, they are not a task for that arm).
 
 For each arm it prints
 
@@ -68,6 +74,7 @@ ARMS = {
     2: ArmSpec("planar2dof (paper)", None, np.array([2.0, 1.9, 0.3, 0.2])),
     3: ArmSpec("planar3dof", str(PLANAR3DOF_URDF), np.array([2.0, 1.0, 1.0, 0.3, 0.0, -1.0])),
     6: ArmSpec("erd:ur5", "erd:ur5", None),
+    7: ArmSpec("erd:xarm7", "erd:xarm7", None),
 }
 
 
@@ -153,7 +160,10 @@ def engine_per_step(
     return wall / res.steps.sum(), res
 
 
-def bench(n: int, repeats: int) -> None:
+LAWS = {"static": "static LQR", "gflqr": "GF-LQR"}
+
+
+def bench(n: int, repeats: int, laws: tuple[str, ...] = tuple(LAWS.values())) -> None:
     spec = ARMS[n]
     cfg = replace(Config(), plant=PlantConfig(urdf=spec.urdf)) if spec.urdf else Config()
     system = build_system(cfg)
@@ -170,7 +180,7 @@ def bench(n: int, repeats: int) -> None:
         f"({shape.n_rules} rules)",
         flush=True,
     )
-    for name in ("static LQR", "GF-LQR"):
+    for name in laws:
         t0 = time.perf_counter()
         steps = static_q_steps(system) if name == "static LQR" else gflqr_steps(system, shape)
         t_graph = time.perf_counter() - t0
@@ -206,18 +216,20 @@ def bench(n: int, repeats: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--arms", default="2,3,6", help="joint counts to run (of 2, 3, 6)")
+    ap.add_argument("--arms", default="2,3,6", help="joint counts to run (of 2, 3, 6, 7)")
+    ap.add_argument("--laws", default="static,gflqr", help="laws to time (of static, gflqr)")
     ap.add_argument("--repeats", type=int, default=3, help="best of this many timings")
     ap.add_argument("--fresh-cache", action="store_true", help="compile into an empty cache")
     args = ap.parse_args()
     if os.environ.get("OPENBLAS_NUM_THREADS") != "1":
         print("note: set OPENBLAS_NUM_THREADS=1 for a single-threaded reference")
     arms = [int(a) for a in args.arms.split(",")]
+    laws = tuple(LAWS[k] for k in args.laws.split(","))
     if args.fresh_cache:
         os.environ["GFLQR_CAS_CACHE"] = tempfile.mkdtemp(prefix="gflqr-bench-")
     print(f"CasADi {ca.__version__}; engine flags {' '.join(CFLAGS)}")
     for n in arms:
-        bench(n, args.repeats)
+        bench(n, args.repeats, laws)
 
 
 if __name__ == "__main__":
