@@ -47,6 +47,12 @@ LEFT_OUT: dict[str, str] = {
     "gflqr-cas report models --controller models/gflqr_planar3dof.json": (
         "needs the 3-joint study above"
     ),
+    "gflqr-cas simulate --config models/ur5.toml": (
+        "compiles the UR5's static-LQR C once (7 MB, about 1.5 minutes on a free core)"
+    ),
+    "gflqr-cas train --config models/ur5.toml": (
+        "compiles the UR5's GF-LQR C once (18.5 MB, about 20 minutes) before training"
+    ),
 }
 
 #: Commands whose documented exit status is not 0 (the README says why).
