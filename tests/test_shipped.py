@@ -27,9 +27,51 @@ SHIPPED = [
 ]
 
 
+#: Shipped controllers scored only in the slow suite, with the reason: their arm's
+#: GF-LQR engine takes minutes to compile (cheap checks of the file still run here).
+SHIPPED_SLOW: dict[str, str] = {
+    "gflqr_ur5": "the 6-joint UR5's GF-LQR C is 18.5 MB: about 20 minutes to compile once",
+}
+
+
 def test_every_controller_in_models_is_listed_here() -> None:
     found = sorted(p.stem for p in MODELS.glob("gflqr_*.json") if "summary" not in p.stem)
-    assert found == sorted(SHIPPED)
+    assert found == sorted([*SHIPPED, *SHIPPED_SLOW])
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED_SLOW))
+def test_slow_controller_file_matches_its_model_and_summary(name: str) -> None:
+    """Without the engine: the file loads against its arm, its tree is its config's, and
+    its summary names the shipped baseline table it is scored against."""
+    from gflqr_cas.config import load_config
+    from gflqr_cas.jobs.train import TrainRequest, run_tree_shape
+
+    ctrl = load_controller(MODELS / f"{name}.json")
+    summary = json.loads((MODELS / f"{name}_training_summary.json").read_text())
+    shipped = summary["shipped"]
+    assert shipped["controller"] == f"models/{name}.json"
+    toml = MODELS / f"{shipped['config'].removeprefix('models/')}"
+    assert ctrl.config == load_config(toml)
+    system = build_system(ctrl.config)
+    assert ctrl.shape == run_tree_shape(TrainRequest(config_path=str(toml)), system.n)
+    base = compute_baseline(system, training_cases(ctrl.config.cases, n_joints=system.n))
+    assert base.key == shipped["baseline_key"] and len(base.cost) == shipped["cases"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(SHIPPED_SLOW))
+def test_slow_controller_scores_its_summary(name: str) -> None:
+    ctrl = load_controller(MODELS / f"{name}.json")
+    shipped = json.loads((MODELS / f"{name}_training_summary.json").read_text())["shipped"]
+    system = build_system(ctrl.config)
+    cases = training_cases(ctrl.config.cases, n_joints=system.n)
+    base = compute_baseline(system, cases)
+    ratios = Evaluator(system, ctrl.shape, cases, base).ratios(ctrl.genes)[0]
+    assert float(ratios.mean()) == pytest.approx(shipped["score"], rel=1e-12, abs=0)
+    assert int(np.sum(ratios < 1)) == shipped["cases_below_one"]
+    # It settles every stated target (an unsettled run costs at least t_max); unlike
+    # the planar controllers it is not claimed to beat per-case optimal LQR.
+    assert np.all(ratios * base.cost < system.cfg.sim.t_max)
 
 
 @pytest.mark.parametrize("name", SHIPPED)
