@@ -80,9 +80,11 @@ def timed(evaluator: Evaluator, genes: np.ndarray, repeats: int) -> tuple[float,
 
 
 def evaluations(preset: str) -> int:
-    """Chromosome evaluations of a preset's GA (islands x population x generations)."""
+    """Chromosome evaluations of a preset: its CMA-ES stage's, if any, and its GA's
+    (islands x population x generations; the coordinate-descent sweeps are not counted)."""
     p = PRESETS[preset]
-    return int(p["islands"]) * int(p["pop_size"]) * int(p["generations"])
+    ga = int(p["islands"]) * int(p["pop_size"]) * int(p["generations"])
+    return int(p.get("cma_evaluations", 0)) + ga
 
 
 def main() -> None:
@@ -162,9 +164,9 @@ def main() -> None:
         f"cluster efficiency: {efficiency:.2f} of {args.workers} ideal workers "
         "(on a shared machine the workers also compete with other jobs)"
     )
-    # GA evaluations only: the default preset's coordinate-descent sweeps add more.
+    # CMA-ES and GA evaluations: the default preset's coordinate-descent sweeps add more.
     for eff, what in ((efficiency, "this measured efficiency"), (1.0, "ideal scaling")):
-        print(f"what a GA run would take at this one-thread rate and {what}:")
+        print(f"what a training run would take at this one-thread rate and {what}:")
         header = f"  {'preset':<9}{'evaluations':>12}" + "".join(
             f"{f'N={n}':>11}" for n in (1, 2, 8, 32, 128)
         )
