@@ -50,6 +50,9 @@ LEFT_OUT: dict[str, str] = {
     "gflqr-cas simulate --config models/ur5.toml": (
         "compiles the UR5's static-LQR C once (7 MB, about 1.5 minutes on a free core)"
     ),
+    "gflqr-cas export-fmu models/gflqr_ur5.json": (
+        "compiles the UR5's GF-LQR controller FMU (tens of minutes on a loaded machine)"
+    ),
     "gflqr-cas train --config models/ur5.toml": (
         "compiles the UR5's GF-LQR C once (18.5 MB, about 20 minutes) before training"
     ),
