@@ -126,7 +126,7 @@ def test_baseline_omega_is_hashed_only_when_set() -> None:
         BaselineSettings(omega=-1.0)
 
 
-def test_ur5_default_baseline_is_the_shipped_table() -> None:
+def test_ur5_default_baseline_is_the_shipped_table(tmp_path, monkeypatch) -> None:
     """``baseline``/``train --config models/ur5.toml`` find the shipped table, not a grid of
     7^12 points: its key, recomputed from its own settings, is its key."""
     from gflqr_cas.baseline import SHIPPED_OTHERS, compute_baseline, default_settings
@@ -136,6 +136,25 @@ def test_ur5_default_baseline_is_the_shipped_table() -> None:
     cases = training_cases(system.cfg.cases, n_joints=system.n)
     settings = default_settings(system, cases)
     assert (settings.grid, settings.omega) == (1, 6.0)
-    base = compute_baseline(system, cases)  # the shipped table (or its cached copy)
+
+    class NoEngine:
+        def run(self, *args: object, **kwargs: object) -> object:
+            raise AssertionError("a shipped table must not be recomputed")
+
+    monkeypatch.setenv("GFLQR_CAS_CACHE", str(tmp_path))  # an empty cache: the shipped copy
+    base = compute_baseline(system, cases, engine=NoEngine())  # type: ignore[arg-type]
     assert base.success.all() and len(base.cost) == 14
     assert base.log10_q.min() < -2.0  # outside the default box: the wrist's weights
+
+
+@pytest.mark.slow
+def test_ur5_shipped_baseline_is_what_its_weights_give() -> None:
+    """Slow: the UR5's static-LQR C (7 MB) compiles once, about 1.5 minutes."""
+    from gflqr_cas.baseline import compute_baseline, evaluate_static, static_lqr_engine
+
+    system = build_system(load_config(MODELS / "ur5.toml"))
+    cases = training_cases(system.cfg.cases, n_joints=system.n)
+    table = compute_baseline(system, cases)
+    again = evaluate_static(static_lqr_engine(system), cases, table.log10_q)
+    np.testing.assert_allclose(again.cost, table.cost, rtol=1e-12)
+    assert again.success.all()
