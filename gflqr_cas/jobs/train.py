@@ -30,6 +30,7 @@ from .baseline import computed_baseline, sim_from_flags, write_baseline_csv
 from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
 from .presets import DEFAULT_PRESET, PRESET_TREES, PRESETS
 from .progress import BarFactory, no_bars
+from .trees import BOUND_KEYS
 
 __all__ = ["PRESETS", "TrainRequest", "TrainResult", "resolve_settings", "train"]
 
@@ -44,13 +45,9 @@ _TRAIN_KEYS = (
     "symmetry",
     "cma_evaluations",
 )
-#: The tree's bound range a [train] table may set over the named tree's
-#: (docs/conventions.md §5): an arm whose weights lie outside [-2, 6] needs another.
-_BOUND_KEYS = ("log10_min", "log10_max", "bound_grid")
-#: Keys of the [train] table that are not GA settings.
-_CONDITION_KEYS = ("delay_steps", "tree", *_BOUND_KEYS)
-#: Most bound-grid points a table may ask for (the fine tree's 8,001, ten times over).
-MAX_BOUND_GRID = 80_001
+#: Keys of the [train] table that are not GA settings (the tree's bound range:
+#: gflqr_cas.jobs.trees).
+_CONDITION_KEYS = ("delay_steps", "tree", *BOUND_KEYS)
 
 
 def _table_keys() -> set[str]:
@@ -342,44 +339,11 @@ def tree_name(request: TrainRequest) -> str:
 
 
 def run_tree_shape(request: TrainRequest, n_joints: int) -> Any:
-    """The run's tree: :func:`tree_name`'s, with the ``[train]`` table's bound range.
+    """The run's tree: :func:`tree_name`'s, with the ``[train]`` table's bound range
+    (:func:`gflqr_cas.jobs.trees.with_bound_range`)."""
+    from .trees import with_bound_range
 
-    ``log10_min`` and ``log10_max`` (within ±``config.LOG10_LIMIT``, min below max)
-    and ``bound_grid`` (an integer in 2..:data:`MAX_BOUND_GRID`) replace the named
-    tree's; they are parameters of the compiled tree, so the engine is the same.
-
-    Raises
-    ------
-    ConfigError
-        Naming the ``[train]`` key and its value.
-    """
-    from ..config import LOG10_LIMIT
-    from ..fuzzy import TreeShape, tree_shape
-
-    table = _train_table(request.config_path)
-    shape = tree_shape(tree_name(request), n_joints)
-    changes: dict[str, Any] = {}
-    for key in ("log10_min", "log10_max"):
-        if key in table:
-            v = table[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not abs(v) <= LOG10_LIMIT:
-                raise ConfigError(
-                    f"[train] {key} must be a number within ±{LOG10_LIMIT:g}, got {v!r}"
-                )
-            changes[key] = float(v)
-    if "bound_grid" in table:
-        v = table["bound_grid"]
-        if isinstance(v, bool) or not isinstance(v, int) or not 2 <= v <= MAX_BOUND_GRID:
-            raise ConfigError(
-                f"[train] bound_grid must be an integer in 2..{MAX_BOUND_GRID}, got {v!r}"
-            )
-        changes["bound_grid"] = v
-    lo = changes.get("log10_min", shape.log10_min)
-    hi = changes.get("log10_max", shape.log10_max)
-    if not lo < hi:
-        raise ConfigError(f"[train] log10_min = {lo!r} must be below log10_max = {hi!r}")
-    out: TreeShape = replace(shape, **changes)
-    return out
+    return with_bound_range(tree_name(request), _train_table(request.config_path), n_joints)
 
 
 def _cases(system: Any, n_cases: int | None) -> list[Any]:
