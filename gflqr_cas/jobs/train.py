@@ -30,6 +30,7 @@ from .baseline import computed_baseline, sim_from_flags, write_baseline_csv
 from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
 from .presets import DEFAULT_PRESET, PRESET_TREES, PRESETS
 from .progress import BarFactory, no_bars
+from .trees import BOUND_KEYS
 
 __all__ = ["PRESETS", "TrainRequest", "TrainResult", "resolve_settings", "train"]
 
@@ -44,8 +45,9 @@ _TRAIN_KEYS = (
     "symmetry",
     "cma_evaluations",
 )
-#: Keys of the [train] table that are not GA settings.
-_CONDITION_KEYS = ("delay_steps", "tree")
+#: Keys of the [train] table that are not GA settings (the tree's bound range:
+#: gflqr_cas.jobs.trees).
+_CONDITION_KEYS = ("delay_steps", "tree", *BOUND_KEYS)
 
 
 def _table_keys() -> set[str]:
@@ -262,7 +264,6 @@ def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> 
 
 def _open_new_run(request: TrainRequest, cfg: Any, delays: tuple[int, ...]) -> Any:
     """A new run directory for ``request`` (created, locked, ``config.json`` written)."""
-    from ..fuzzy import tree_shape
     from ..rundir import create_run
 
     overrides: dict[str, int | str | None] = {k: getattr(request, k) for k in _TRAIN_KEYS[1:]}
@@ -276,7 +277,7 @@ def _open_new_run(request: TrainRequest, cfg: Any, delays: tuple[int, ...]) -> A
         output_dir(path, "--out"),
         settings=settings,
         config=cfg,
-        shape=tree_shape(tree_name(request), system.n),
+        shape=run_tree_shape(request, system.n),
         n_cases=request.n_cases,
         baseline_generations=request.baseline_generations,
         delays=delays,
@@ -335,6 +336,14 @@ def tree_name(request: TrainRequest) -> str:
     if name not in TREES:
         raise ConfigError(f"unknown tree '{name}'; known: {', '.join(TREES)}")
     return str(name)
+
+
+def run_tree_shape(request: TrainRequest, n_joints: int) -> Any:
+    """The run's tree: :func:`tree_name`'s, with the ``[train]`` table's bound range
+    (:func:`gflqr_cas.jobs.trees.with_bound_range`)."""
+    from .trees import with_bound_range
+
+    return with_bound_range(tree_name(request), _train_table(request.config_path), n_joints)
 
 
 def _cases(system: Any, n_cases: int | None) -> list[Any]:
