@@ -1,7 +1,10 @@
 """Dask distributed evaluation: the engine's ``map`` on a cluster.
 
 Engines pickle as their C source, so each worker compiles (or finds in its cache)
-the same library; chunks come back in order, so results equal the local pool's.
+the same library; chunks come back in order, so results equal the local pool's. An
+argument that is the same object for every task (the engine: 0.3 MB of C for the
+paper's arm, 18.5 MB for a 6-joint arm) is scattered to the workers once per object
+and reused by every later map, instead of travelling with each task of each batch.
 """
 
 from __future__ import annotations
@@ -10,6 +13,8 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from .errors import ConfigError
+
+_SCALARS = (int, float, complex, str, bytes, type(None))
 
 
 def dask_map(address: str) -> tuple[Callable[..., Iterable[Any]], Any]:
@@ -25,8 +30,32 @@ def dask_map(address: str) -> tuple[Callable[..., Iterable[Any]], Any]:
     except OSError as exc:
         raise ConfigError(f"cannot reach the Dask scheduler at '{address}': {exc}") from exc
 
+    # id(object) -> (object, its future on the cluster); the object is held so that its
+    # id cannot be reused by another while the entry exists.
+    scattered: dict[int, tuple[Any, Any]] = {}
+
+    def _shared(items: list[Any]) -> list[Any]:
+        # Scalars repeat by identity too (equal constants are one object): not worth it.
+        if (
+            not items
+            or isinstance(items[0], _SCALARS)
+            or any(x is not items[0] for x in items[1:])
+        ):
+            return items
+        hit = scattered.get(id(items[0]))
+        if hit is None:
+            future = client.scatter(items[0], broadcast=True, hash=False)
+            hit = scattered[id(items[0])] = (items[0], future)
+        return [hit[1]] * len(items)
+
     def _map(fn: Callable[..., Any], *iterables: Iterable[Any]) -> list[Any]:
-        futures = client.map(fn, *(list(it) for it in iterables), pure=False)
+        args = [list(it) for it in iterables]
+        # Only a repeated argument of several tasks, or a repeat of an earlier one, is
+        # shared: a one-off single task's argument goes with its task as before.
+        args = [
+            _shared(a) if len(a) > 1 or (a and id(a[0]) in scattered) else a for a in args
+        ]
+        futures = client.map(fn, *args, pure=False)
         return list(client.gather(futures))
 
     return _map, client

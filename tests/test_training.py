@@ -158,6 +158,41 @@ def test_dask_local_cluster_gives_same_history(straight, tmp_path) -> None:
     assert _history(tmp_path / "dask") == straight
 
 
+@pytest.mark.skipif(os.environ.get("GFLQR_SKIP_DASK") == "1", reason="disabled by GFLQR_SKIP_DASK")
+def test_dask_map_sends_a_repeated_argument_once() -> None:
+    """The engine of every task goes to the workers once, not with each task of each map."""
+    from distributed import LocalCluster
+
+    from gflqr_cas.distributed import dask_map
+
+    big = np.arange(200_000.0)  # stands in for an engine: one object, every task
+    with LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        fmap, client = dask_map(cluster.scheduler_address)
+        calls: list[int] = []
+        scatter = client.scatter
+
+        def counted(*args, **kwargs):
+            calls.append(1)
+            return scatter(*args, **kwargs)
+
+        client.scatter = counted
+        try:
+            for _ in range(3):
+                got = fmap(_weighted_sum, [big] * 4, [1.0, 2.0, 3.0, 4.0])
+                assert got == [w * float(big.sum()) for w in (1.0, 2.0, 3.0, 4.0)]
+            # A one-off argument list of distinct objects is not scattered.
+            assert fmap(_weighted_sum, [big, big.copy()], [1.0, 1.0])[1] == float(big.sum())
+        finally:
+            client.close()
+    assert len(calls) == 1
+
+
+def _weighted_sum(values: np.ndarray, weight: float) -> float:
+    return weight * float(values.sum())
+
+
 def test_bad_train_arguments_give_one_line_errors(tmp_path, capsys) -> None:
     assert main(["train", "--pop-size", "2", "--out", str(tmp_path / "x")]) != 0
     err = capsys.readouterr().err.strip().splitlines()
