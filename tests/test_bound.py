@@ -90,21 +90,30 @@ def test_save_refuses_a_planted_link(tmp_path) -> None:
     assert target.read_text() == "keep"
 
 
-def test_the_shipped_bound_is_for_the_shipped_baseline_and_below_every_paper_tree_score() -> None:
+@pytest.mark.parametrize(
+    ("tree", "controllers"),
+    [
+        ("paper", ("gflqr_planar2dof", "gflqr_planar2dof_default")),
+        ("fine", ("gflqr_planar2dof_fine",)),
+    ],
+)
+def test_a_shipped_bound_is_for_the_shipped_baseline_and_below_its_trees_scores(
+    tree, controllers
+) -> None:
+    from pathlib import Path
+
     from gflqr_cas.baseline import shipped_baseline
     from gflqr_cas.scenarios import training_cases
 
     base = shipped_baseline()
     assert base is not None
-    bound = shipped_bound("paper", base.key)
-    assert bound is not None
+    bound = shipped_bound(tree, base.key)
+    assert bound is not None and bound.tree == tree
     assert list(bound.labels) == [c.label for c in training_cases()]
-    assert shipped_bound("fine", base.key) is None and shipped_bound("paper", "x") is None
-    # No single paper-tree controller can beat the per-case specialists on average: the
-    # shipped ones' recorded scores (each checked against the engine in test_shipped).
-    from pathlib import Path
-
+    assert shipped_bound(tree, "x") is None
+    # No single controller of the tree can beat the per-case specialists on average:
+    # the shipped ones' recorded scores (each checked against the engine in test_shipped).
     models = Path(__file__).resolve().parents[1] / "models"
-    for name in ("gflqr_planar2dof", "gflqr_planar2dof_default"):
+    for name in controllers:
         summary = json.loads((models / f"{name}_training_summary.json").read_text())
         assert bound.mean < summary.get("shipped", summary)["score"], name
