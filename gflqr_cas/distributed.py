@@ -35,26 +35,20 @@ def dask_map(address: str) -> tuple[Callable[..., Iterable[Any]], Any]:
     scattered: dict[int, tuple[Any, Any]] = {}
 
     def _shared(items: list[Any]) -> list[Any]:
+        first = items[0] if items else None
         # Scalars repeat by identity too (equal constants are one object): not worth it.
-        if (
-            not items
-            or isinstance(items[0], _SCALARS)
-            or any(x is not items[0] for x in items[1:])
-        ):
+        if not items or isinstance(first, _SCALARS) or any(x is not first for x in items[1:]):
             return items
-        hit = scattered.get(id(items[0]))
+        hit = scattered.get(id(first))
         if hit is None:
-            future = client.scatter(items[0], broadcast=True, hash=False)
-            hit = scattered[id(items[0])] = (items[0], future)
+            if len(items) == 1:  # a one-off single task: its argument goes with it
+                return items
+            future = client.scatter(first, broadcast=True, hash=False)
+            hit = scattered[id(first)] = (first, future)
         return [hit[1]] * len(items)
 
     def _map(fn: Callable[..., Any], *iterables: Iterable[Any]) -> list[Any]:
-        args = [list(it) for it in iterables]
-        # Only a repeated argument of several tasks, or a repeat of an earlier one, is
-        # shared: a one-off single task's argument goes with its task as before.
-        args = [
-            _shared(a) if len(a) > 1 or (a and id(a[0]) in scattered) else a for a in args
-        ]
+        args = [_shared(list(it)) for it in iterables]
         futures = client.map(fn, *args, pure=False)
         return list(client.gather(futures))
 
