@@ -238,6 +238,20 @@ def baseline(no_pool: bool, no_cache: bool, **kw: Any) -> int:
     help=f"Evaluations of the CMA-ES stage, 0 for none [{describe('cma_evaluations')}].",
 )
 @click.option(
+    "--cma-sigma",
+    type=click.FloatRange(min=0, max=1, min_open=True),
+    help="Initial CMA-ES step, as a fraction of each gene's range [0.3; about 0.05 to "
+    "refine a --start-from controller].",
+)
+@click.option(
+    "--start-from",
+    "start_from",
+    type=click.Path(),
+    help="Start from this trained controller: it is the first chromosome of generation "
+    "0 and the centre of the CMA-ES stage (same tree; mirror-symmetric unless "
+    "--symmetry none). A new run only; the run keeps a copy.",
+)
+@click.option(
     "--tree",
     type=click.Choice(["paper", "fine"]),
     help="Tree shape: the paper's, or 'fine' (beyond the paper: consequents and bounds "
@@ -266,7 +280,13 @@ def baseline(no_pool: bool, no_cache: bool, **kw: Any) -> int:
 @_settling_option
 @_hold_option
 @model_options
-def train(out_dir: str | None, resume_dir: str | None, delay_text: str | None, **kw: Any) -> int:
+def train(
+    out_dir: str | None,
+    resume_dir: str | None,
+    delay_text: str | None,
+    start_from: str | None,
+    **kw: Any,
+) -> int:
     """Train a GF-LQR tree against per-case optimal LQR: a CMA-ES stage, then the island
     GA (the default preset), or the paper's GA alone (--preset paper)."""
     from .jobs.train import TrainRequest
@@ -275,6 +295,7 @@ def train(out_dir: str | None, resume_dir: str | None, delay_text: str | None, *
     request = TrainRequest(
         out_dir=_path(out_dir),
         resume_dir=_path(resume_dir),
+        start_from=_path(start_from),
         delay_steps=_ints(delay_text, "--delay-steps"),
         **_model(kw),
         **kw,

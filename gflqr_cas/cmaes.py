@@ -17,20 +17,38 @@ where the island GA needed 150,000 for 0.903.
 
 The stage restarts with a doubled population when a strategy stops (IPOP), and returns
 its best distinct chromosomes, which seed the GA's islands.
+
+A stage of 400,000 evaluations takes most of a default run (about 13 minutes on 2
+cores; hours under the hold rule with a delay). So that a stop inside it loses at most
+a minute, the stage keeps a journal (:class:`StageJournal`) of every batch it scored,
+and a resumed run replays it: the stage is a deterministic function of its settings and
+of the scores it is told, so feeding the recorded scores back reproduces its state bit
+for bit, at the cost of ``cma``'s own arithmetic only (docs/conventions.md §6).
 """
 
 from __future__ import annotations
 
+import hashlib
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .errors import ArtifactError
+
 if TYPE_CHECKING:
     from .training import GAState, GeneticAlgorithm
 
-__all__ = ["INTEGER_LEVELS", "CMAOutcome", "cma_search", "seed_islands"]
+__all__ = [
+    "INTEGER_LEVELS",
+    "CMAOutcome",
+    "JournalledScores",
+    "StageJournal",
+    "cma_search",
+    "seed_islands",
+]
 
 #: Genes with at most this many levels are ``cma`` integer variables (a step-size floor).
 INTEGER_LEVELS = 64
@@ -46,6 +64,128 @@ class CMAOutcome:
     restarts: int
     #: ``(evaluations, best score)`` after every CMA iteration.
     history: list[tuple[int, float]] = field(default_factory=list)
+
+
+@dataclass
+class StageJournal:
+    """The batches the CMA-ES stage has scored so far, in order (saved as a checkpoint).
+
+    Batch ``i`` had ``sizes[i]`` chromosomes whose bytes hash to ``digests[i]``
+    (BLAKE2b, 8 bytes); its scores and ranking values are the next ``sizes[i]``
+    entries of ``scores`` and ``order``. ``seconds``: wall time the stage has spent,
+    over every session.
+    """
+
+    sizes: np.ndarray  # (batches,) int64
+    digests: np.ndarray  # (batches,) uint64
+    scores: np.ndarray  # (sum(sizes),) float64
+    order: np.ndarray  # (sum(sizes),) float64
+    seconds: float = 0.0
+
+    @classmethod
+    def empty(cls) -> StageJournal:
+        """A journal of no batch."""
+        return cls(
+            np.zeros(0, np.int64), np.zeros(0, np.uint64), np.zeros(0), np.zeros(0), 0.0
+        )
+
+    def check(self, where: str) -> None:
+        """Refuse a journal whose arrays do not fit together, naming the file."""
+        ok = (
+            self.sizes.ndim == 1
+            and self.digests.shape == self.sizes.shape
+            and self.sizes.dtype.kind in "iu"
+            and self.digests.dtype == np.uint64
+            and bool(np.all(self.sizes > 0))
+            and self.scores.shape == (int(self.sizes.sum()),)
+            and self.order.shape == self.scores.shape
+            and self.scores.dtype.kind == "f"
+            and self.order.dtype.kind == "f"
+            and isinstance(self.seconds, float)
+            and np.isfinite(self.seconds)
+        )
+        if not ok:
+            raise ArtifactError(f"{where} is not a consistent CMA-ES journal")
+
+
+def _batch_digest(genes: np.ndarray) -> int:
+    blob = np.ascontiguousarray(genes, dtype=np.int64).tobytes()
+    return int.from_bytes(hashlib.blake2b(blob, digest_size=8).digest(), "little")
+
+
+class JournalledScores:
+    """``score(genes) -> (scores, ranking values)`` through a :class:`StageJournal`.
+
+    The first calls are answered from ``journal`` (each batch must be the one recorded,
+    or the journal belongs to another stage and is refused); later ones are scored by
+    ``score`` and recorded. ``save(journal)`` is called at most every ``every`` seconds
+    of new scoring, and by :meth:`flush`.
+    """
+
+    def __init__(
+        self,
+        score: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+        journal: StageJournal | None = None,
+        save: Callable[[StageJournal], None] | None = None,
+        *,
+        every: float = 60.0,
+        where: str = "the CMA-ES journal",
+    ) -> None:
+        old = journal if journal is not None else StageJournal.empty()
+        old.check(where)
+        self._score, self._save, self._every, self._where = score, save, every, where
+        self._old = old
+        self._ends = np.cumsum(old.sizes)
+        self._sizes: list[int] = old.sizes.tolist()
+        self._digests: list[int] = old.digests.tolist()
+        self._scores: list[np.ndarray] = [old.scores]
+        self._order: list[np.ndarray] = [old.order]
+        self._next = 0
+        self._t0 = time.monotonic()
+        self._saved = self._t0
+
+    @property
+    def replaying(self) -> bool:
+        """Whether the next batch still comes from the journal."""
+        return self._next < len(self._old.sizes)
+
+    def __call__(self, genes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        i, n, digest = self._next, len(genes), _batch_digest(genes)
+        if i < len(self._old.sizes):
+            if self._sizes[i] != n or self._digests[i] != digest:
+                raise ArtifactError(
+                    f"{self._where} does not replay: batch {i} differs from the one it "
+                    "recorded (another version of the search wrote it); delete it to "
+                    "redo the stage"
+                )
+            self._next += 1
+            lo = int(self._ends[i]) - n
+            return self._old.scores[lo : lo + n].copy(), self._old.order[lo : lo + n].copy()
+        scores, order = (np.asarray(a, dtype=float).reshape(n) for a in self._score(genes))
+        self._sizes.append(n)
+        self._digests.append(digest)
+        self._scores.append(scores.copy())
+        self._order.append(order.copy())
+        self._next += 1
+        if self._save is not None and time.monotonic() - self._saved >= self._every:
+            self.flush()
+        return scores, order
+
+    def journal(self) -> StageJournal:
+        """Everything scored so far, the replayed batches included."""
+        return StageJournal(
+            np.asarray(self._sizes, dtype=np.int64),
+            np.asarray(self._digests, dtype=np.uint64),
+            np.concatenate(self._scores),
+            np.concatenate(self._order),
+            float(self._old.seconds + time.monotonic() - self._t0),
+        )
+
+    def flush(self) -> None:
+        """Save the journal now (if there is a ``save`` and something new to save)."""
+        if self._save is not None and len(self._sizes) > len(self._old.sizes):
+            self._save(self.journal())
+        self._saved = time.monotonic()
 
 
 class _Archive:
@@ -270,38 +410,53 @@ def seed_islands(
     ga: GeneticAlgorithm,
     state: GAState,
     progress: Callable[[int, int, float], None] | None = None,
+    *,
+    journal: StageJournal | None = None,
+    save_journal: Callable[[StageJournal], None] | None = None,
 ) -> None:
     """Run the CMA-ES stage of ``ga``'s settings and seed its islands with what it found.
 
     The stage's best distinct chromosomes (two per island) are dealt round the islands,
     each replacing an island's worst; the run's best follows. A pure function of the
-    settings (the samplers are seeded from ``settings.seed``), so a run killed during
-    the stage redoes it on resume and goes on exactly as if never stopped.
+    settings (the samplers are seeded from ``settings.seed``) and of the scores, so a
+    run killed during the stage goes on exactly as if never stopped: with
+    ``save_journal`` every scored batch is recorded (saved about once a minute and when
+    the stage ends or is interrupted), and a ``journal`` so saved is replayed first.
     """
-    import time
-
     s = ga.settings
-    t0 = time.monotonic()
-    rank = None
+    with_smooth = None
     if s.cma_smooth:
         with_smooth = getattr(ga.full_evaluator, "with_smooth", None)
         if with_smooth is None:
             raise ValueError("cma_smooth needs an Evaluator (its with_smooth scores)")
 
-        def rank(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            return with_smooth(ga.genome.expand(g))
+    def score(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if with_smooth is not None:
+            a, b = with_smooth(ga.genome.expand(g))
+            return np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        scores = np.asarray(ga.evaluate(g), dtype=float)
+        return scores, scores
 
-    found = cma_search(
-        ga.evaluate,
-        ga.card,
-        evaluations=s.cma_evaluations,
-        seed=s.seed,
-        popsize=s.cma_popsize,
-        keep=2 * s.islands,
-        strategies=s.cma_strategies,
-        rank=rank,
-        progress=progress,
-    )
+    rec = JournalledScores(score, journal, save_journal)
+    try:
+        found = cma_search(
+            lambda g: rec(g)[0],
+            ga.card,
+            evaluations=s.cma_evaluations,
+            seed=s.seed,
+            popsize=s.cma_popsize,
+            keep=2 * s.islands,
+            strategies=s.cma_strategies,
+            # Without cma_smooth the ranking values are the scores themselves, which
+            # is what cma_search does without ``rank``: the same stage either way.
+            rank=rec,
+            progress=progress,
+            start=state.start_genes if state.start_genes.size else None,
+            sigma=float(s.cma_sigma),
+        )
+    finally:
+        # Also on Ctrl-C or SIGTERM: the next session replays what was scored.
+        rec.flush()
     for k, (g, sc) in enumerate(zip(found.genes, found.scores, strict=True)):
         isl = state.islands[k % len(state.islands)]
         worst = int(np.argmax(isl.scores))
@@ -311,7 +466,8 @@ def seed_islands(
     state.cma_done = True
     state.cma_evaluations = found.evaluations
     state.cma_score = float(found.scores[0]) if len(found.scores) else float("inf")
-    state.cma_seconds = time.monotonic() - t0
+    # Over every session of the stage (a replayed journal brings its own time).
+    state.cma_seconds = rec.journal().seconds
     state.seconds += state.cma_seconds
     ga.update_best(state)
     # Generation 0's row now describes the seeded islands.

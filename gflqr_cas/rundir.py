@@ -49,7 +49,7 @@ STUDY = "study.json"
 RUN_SCHEMA = "gflqr-cas/train-run"
 STUDY_SCHEMA = "gflqr-cas/study"
 #: GA settings a resumed run must keep (``generations`` alone may change).
-FIXED_GA = ("pop_size", "islands", "seed", "symmetry", "cma_evaluations")
+FIXED_GA = ("pop_size", "islands", "seed", "symmetry", "cma_evaluations", "cma_sigma")
 
 
 def _prepare_dir(path: Path, what: str) -> None:

@@ -18,6 +18,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from .baseline import Baseline
+    from .cmaes import StageJournal
     from .dynamics import System
     from .fuzzy import TreeShape
     from .training import GASettings, GAState
@@ -26,6 +27,9 @@ CHECKPOINT = "checkpoint.npz"
 #: The pickle checkpoints of earlier versions: never opened (unpickling runs code).
 LEGACY_CHECKPOINT = "checkpoint.pkl"
 HISTORY = "history.csv"
+#: The CMA-ES stage's journal while the stage runs (gflqr_cas.cmaes.StageJournal);
+#: removed once the checkpoint holds the finished stage.
+JOURNAL = "cma_journal.npz"
 # The history lives in the append-only history.csv, not in the checkpoint, so the
 # checkpoint's size does not grow with the generation number.
 _NOT_CHECKPOINTED = frozenset({"history"})
@@ -39,6 +43,7 @@ _LATER_FIELDS = {
     "cma_popsize": 0,
     "cma_smooth": False,
     "cma_strategies": 1,
+    "cma_sigma": 0.3,
 }
 
 
@@ -82,6 +87,37 @@ def save_checkpoint(state: GAState, run_dir: Path, settings: dict[str, Any] | No
     from . import checkpoint
 
     checkpoint.save(run_dir / CHECKPOINT, state, settings or {}, exclude=_NOT_CHECKPOINTED)
+
+
+def save_journal(journal: StageJournal, run_dir: Path, settings: dict[str, Any]) -> None:
+    """Write the CMA-ES stage's journal atomically, as a checkpoint of ``settings``."""
+    from . import checkpoint
+
+    checkpoint.save(run_dir / JOURNAL, journal, settings)
+
+
+def load_journal(run_dir: Path, settings: dict[str, Any]) -> StageJournal | None:
+    """The run's CMA-ES journal, or ``None`` when it has none.
+
+    Raises :class:`~gflqr_cas.errors.ArtifactError` naming the file when it is not a
+    journal of this run's settings (checked like the checkpoint) or is inconsistent.
+    """
+    from . import checkpoint
+    from .cmaes import StageJournal
+
+    path = run_dir / JOURNAL
+    if not os.path.lexists(path):
+        return None
+    journal, _ = checkpoint.load(path, StageJournal, settings)
+    journal.check(f"CMA-ES journal '{path}'")
+    return journal
+
+
+def remove_journal(run_dir: Path) -> None:
+    """Delete the journal of a finished stage (a regular file only; links are left)."""
+    path = run_dir / JOURNAL
+    if path.is_file() and not path.is_symlink():
+        path.unlink()
 
 
 def _check_state(

@@ -34,7 +34,7 @@ import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from deap import base, creator, tools
@@ -56,13 +56,19 @@ from .runfiles import (
     append_history,
     checkpoint_settings,
     load_checkpoint,
+    load_journal,
+    remove_journal,
     save_checkpoint,
+    save_journal,
     write_history,
 )
 from .runfiles import dump_json as dump_json
 from .scenarios import Case
 from .search import coordinate_sweep, local_search
 from .search import seed_chromosomes as seed_chromosomes
+
+if TYPE_CHECKING:
+    from .cmaes import StageJournal
 
 __all__ = ["Evaluator", "GASettings", "GAState", "GeneticAlgorithm", "local_search"]
 
@@ -105,6 +111,9 @@ class GASettings:
     cma_smooth: bool = False
     # Independent CMA-ES instances raced by successive halving (a power of two).
     cma_strategies: int = 1
+    # The stage's initial step size, as a fraction of each gene's range; smaller when
+    # the run starts from a trained controller (``run_training(start=)``).
+    cma_sigma: float = 0.3
 
     def __post_init__(self) -> None:
         check_symmetry(self.symmetry)
@@ -125,6 +134,9 @@ class GASettings:
             raise ValueError(f"cma_strategies must be a power of two, got {s!r}")
         if not isinstance(self.cma_smooth, bool):
             raise ValueError(f"cma_smooth must be true or false, got {self.cma_smooth!r}")
+        sig = self.cma_sigma
+        if isinstance(sig, bool) or not isinstance(sig, (int, float)) or not 0 < sig <= 1:
+            raise ValueError(f"cma_sigma must be a number in (0, 1], got {sig!r}")
         if not self.local_stall >= 0:
             raise ValueError(f"local_stall must be >= 0, got {self.local_stall!r}")
         if not isinstance(self.mirror_cases, bool):
@@ -180,6 +192,9 @@ class GAState:
     cma_evaluations: int = 0
     cma_score: float = float("inf")
     cma_seconds: float = 0.0
+    # The searched genes of the controller the run started from (``run_training(
+    # start=)``; empty: none). The CMA-ES stage centres on it; generation 0 holds it.
+    start_genes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 def _diversity(genes: np.ndarray) -> float:
@@ -386,12 +401,17 @@ class GeneticAlgorithm:
         return state
 
     def cma_stage(
-        self, state: GAState, progress: Callable[[int, int, float], None] | None = None
+        self,
+        state: GAState,
+        progress: Callable[[int, int, float], None] | None = None,
+        *,
+        journal: StageJournal | None = None,
+        save_journal: Callable[[StageJournal], None] | None = None,
     ) -> None:
         """Run the CMA-ES stage and seed the islands (:func:`gflqr_cas.cmaes.seed_islands`)."""
         from .cmaes import seed_islands
 
-        seed_islands(self, state, progress)
+        seed_islands(self, state, progress, journal=journal, save_journal=save_journal)
 
     @staticmethod
     def update_best(state: GAState) -> None:
@@ -557,6 +577,7 @@ def run_training(
     on_generation: Callable[[GAState], None] | None = None,
     conditions: Sequence[tuple[ClosedLoop | Engine, Baseline]] | None = None,
     cma_progress: Callable[[int, int, float], None] | None = None,
+    start: np.ndarray | None = None,
 ) -> TrainOutcome:
     """Train, checkpointing after every generation; Ctrl-C/SIGTERM stop cleanly.
 
@@ -565,7 +586,9 @@ def run_training(
     ``conditions`` (see :class:`Evaluator`) scores under several run settings at once;
     ``baseline`` then seeds the start. With ``settings.cma_evaluations`` the CMA-ES
     stage runs after generation 0 (``cma_progress`` shows it) and is checkpointed when
-    done.
+    done. ``start`` (a full chromosome of ``shape``, symmetric under
+    ``settings.symmetry``) is the first chromosome of generation 0 and the centre of
+    the CMA-ES stage (a new run only: a resumed run keeps its own).
     """
     import signal
     import time
@@ -581,6 +604,8 @@ def run_training(
         conditions=conditions,
     )
     seeds = seed_chromosomes(shape, baseline, count=min(settings.islands, 4))
+    if start is not None:
+        seeds = np.vstack([np.asarray(start, dtype=np.int64).reshape(1, -1), seeds])
     ga = GeneticAlgorithm(shape, settings, evaluator, seeds=seeds)
     t0 = time.monotonic()
 
@@ -606,15 +631,24 @@ def run_training(
             write_history(state, run_dir)
         else:
             state = ga.initial_state()
+            if start is not None:
+                state.start_genes = ga.seeds[0].copy()  # type: ignore[index]
             write_history(state, run_dir)
             save_checkpoint(state, run_dir, ckpt_settings)
             if on_generation:
                 on_generation(state)
         if settings.cma_evaluations and not state.cma_done:
-            ga.cma_stage(state, cma_progress)
-            # The stage's result replaces generation 0's row and checkpoint.
+            ga.cma_stage(
+                state,
+                cma_progress,
+                journal=load_journal(run_dir, ckpt_settings),
+                save_journal=lambda j: save_journal(j, run_dir, ckpt_settings),
+            )
+            # The stage's result replaces generation 0's row and checkpoint; then its
+            # journal has served.
             write_history(state, run_dir)
             save_checkpoint(state, run_dir, ckpt_settings)
+            remove_journal(run_dir)
             if on_generation:
                 on_generation(state)
         while state.generation < settings.generations:

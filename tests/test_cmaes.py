@@ -144,11 +144,15 @@ def test_stage_seeds_the_run_and_is_counted(cma_toml, tmp_path) -> None:
 
 
 def test_interrupted_stage_resumes_to_the_same_run(cma_toml, tmp_path, monkeypatch) -> None:
-    """A run stopped inside the CMA-ES stage redoes it on resume and ends identically."""
+    """A run stopped inside the CMA-ES stage replays its journal on resume, scores only
+    what the journal lacks, and ends identically; the finished stage's journal goes."""
     import gflqr_cas.cmaes as cmaes
+    from gflqr_cas.runfiles import JOURNAL
+    from gflqr_cas.training import GeneticAlgorithm
 
     whole, split = tmp_path / "whole", tmp_path / "split"
     assert _train(whole, 3, cma_toml) == 0
+    assert not (whole / JOURNAL).exists()
     real = cmaes.cma_search
 
     def stopped(*a, **kw):  # Ctrl-C after a few CMA-ES iterations
@@ -161,12 +165,83 @@ def test_interrupted_stage_resumes_to_the_same_run(cma_toml, tmp_path, monkeypat
 
     monkeypatch.setattr(cmaes, "cma_search", stopped)
     assert _train(split, 3, cma_toml) == 130
+    # The interrupted stage left what it had scored (flushed on the way out).
+    journal = np.load(split / JOURNAL)
+    assert journal["scores.npy"].size >= 40
     monkeypatch.setattr(cmaes, "cma_search", real)
+
+    scored: list[int] = []
+    live = GeneticAlgorithm.evaluate
+
+    def counting(self, genes):  # chromosomes scored by simulation on resume
+        scored.append(len(genes))
+        return live(self, genes)
+
+    monkeypatch.setattr(GeneticAlgorithm, "evaluate", counting)
     assert main(["train", "--resume", str(split)]) == 0
     assert _history(split) == _history(whole)
     a = load_controller(whole / "best_controller.json")
     b = load_controller(split / "best_controller.json")
     assert np.array_equal(a.genes, b.genes)
+    # The resumed stage scored only its remaining ~80 (not the ~40 replayed), then
+    # the GA's generations (2 islands x 4).
+    cma_total = json.loads((whole / "summary.json").read_text())["cma"]["evaluations"]
+    assert sum(scored) <= cma_total - 40 + 3 * 8
+    assert not (split / JOURNAL).exists()
+
+
+def test_journal_replays_exactly_and_refuses_another_stage(tmp_path) -> None:
+    """cma_search through a journal: a stop and a replay give the uninterrupted stage
+    bit for bit; a journal of other settings or other batches is refused by name."""
+    from gflqr_cas.cmaes import JournalledScores, StageJournal
+    from gflqr_cas.errors import ArtifactError
+    from gflqr_cas.runfiles import load_journal, save_journal
+
+    def pair(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = _coupled(g)
+        return s, s
+
+    ref = cma_search(_coupled, CARD, evaluations=1500, seed=4, strategies=2)
+    settings = {"stage": "test", "seed": 4}
+    rec = JournalledScores(pair, None, lambda j: save_journal(j, tmp_path, settings))
+
+    def stop_at_600(done: int, total: int, best: float) -> None:
+        if done >= 600:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        kw = {"evaluations": 1500, "seed": 4, "strategies": 2, "progress": stop_at_600}
+        cma_search(lambda g: rec(g)[0], CARD, rank=rec, **kw)  # type: ignore[arg-type]
+    rec.flush()
+    saved = load_journal(tmp_path, settings)
+    assert saved is not None and 600 <= saved.scores.size < 700
+
+    calls: list[int] = []
+
+    def counted(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        calls.append(len(g))
+        return pair(g)
+
+    again = JournalledScores(counted, saved)
+    out = cma_search(
+        lambda g: again(g)[0], CARD, evaluations=1500, seed=4, strategies=2, rank=again
+    )
+    assert out.history == ref.history
+    assert np.array_equal(out.genes, ref.genes) and np.array_equal(out.scores, ref.scores)
+    assert sum(calls) == ref.evaluations - saved.scores.size
+
+    # Another stage (seed) asks for other batches: the journal does not replay.
+    other = JournalledScores(pair, saved)
+    with pytest.raises(ArtifactError, match="does not replay"):
+        cma_search(lambda g: other(g)[0], CARD, evaluations=1500, seed=5, rank=other)
+    # Another run's settings: refused before any replay, naming what differs.
+    with pytest.raises(ArtifactError, match="seed"):
+        load_journal(tmp_path, {"stage": "test", "seed": 5})
+    # Arrays that do not fit together.
+    bad = StageJournal(saved.sizes, saved.digests, saved.scores[:-1], saved.order, 1.0)
+    with pytest.raises(ArtifactError, match="consistent"):
+        JournalledScores(pair, bad)
+    assert load_journal(tmp_path / "nowhere", settings) is None
 
 
 def test_runs_from_before_the_stage_keep_their_checkpoint_settings() -> None:
@@ -243,3 +318,62 @@ def test_report_labels_a_tree_that_is_not_the_papers() -> None:
     assert "beyond the paper" in _tree_line(tree_shape("fine"))[0]
     assert "1,001 levels" in _tree_line(tree_shape("fine"))[0]
     assert _tree_line(TreeShape(q_mfs=5))[0].startswith("Tree: not the paper's")
+
+
+def test_a_run_starts_from_a_trained_controller(cma_toml, tmp_path, monkeypatch) -> None:
+    """--start-from: the run keeps a copy, scores the start in generation 0, centres its
+    CMA-ES stage on it (also after a stop inside the stage) and ends no worse."""
+    import gflqr_cas.cmaes as cmaes
+
+    first = tmp_path / "first"
+    assert _train(first, 1, cma_toml) == 0
+    ctrl = first / "best_controller.json"
+    score = json.loads((first / "summary.json").read_text())["score"]
+
+    centres: list[np.ndarray] = []
+    real = cmaes.cma_search
+
+    def spy(*a, **kw):
+        centres.append(kw["start"])
+        assert kw["sigma"] == 0.05
+        return real(*a, **kw)
+
+    monkeypatch.setattr(cmaes, "cma_search", spy)
+    whole = tmp_path / "whole"
+    assert _train(whole, 2, cma_toml, "--start-from", str(ctrl), "--cma-sigma", "0.05") == 0
+    start = load_controller(ctrl)
+    assert np.array_equal(load_controller(whole / "start_controller.json").genes, start.genes)
+    # The stage was centred on the start's searched genes (its odd-symmetric half).
+    from gflqr_cas.genome import Genome
+
+    genome = Genome(start.shape, "odd")
+    assert np.array_equal(centres[-1], genome.reduce(np.asarray(start.genes)[None])[0])
+    summary = json.loads((whole / "summary.json").read_text())
+    assert summary["score"] <= score + 1e-12
+
+    # Stopped inside the stage and resumed: the same run (the start is in the checkpoint).
+    def stopped(*a, **kw):
+        def progress(done: int, total: int, best: float) -> None:
+            if done >= 40:
+                raise KeyboardInterrupt
+
+        kw["progress"] = progress
+        return real(*a, **kw)
+
+    split = tmp_path / "split"
+    monkeypatch.setattr(cmaes, "cma_search", stopped)
+    assert _train(split, 2, cma_toml, "--start-from", str(ctrl), "--cma-sigma", "0.05") == 130
+    monkeypatch.setattr(cmaes, "cma_search", real)
+    assert main(["train", "--resume", str(split)]) == 0
+    assert _history(split) == _history(whole)
+
+    # Refused by name, before a run directory is made: another tree, a tree the
+    # symmetric search cannot hold, and a start on resume.
+    for extra, bad in (
+        (["--tree", "fine"], "fine"),
+        (["--symmetry", "even"], "even"),
+    ):
+        out = tmp_path / f"refused-{bad}"
+        assert _train(out, 1, cma_toml, "--start-from", str(ctrl), *extra) == 1
+        assert not (out / "config.json").exists()
+    assert main(["train", "--resume", str(split), "--start-from", str(ctrl)]) == 1

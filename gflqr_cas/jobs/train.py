@@ -44,6 +44,7 @@ _TRAIN_KEYS = (
     "seed",
     "symmetry",
     "cma_evaluations",
+    "cma_sigma",
 )
 #: Keys of the [train] table that are not GA settings (the tree's bound range:
 #: gflqr_cas.jobs.trees).
@@ -70,6 +71,7 @@ class TrainRequest:
     seed: int | None = None
     symmetry: str | None = None
     cma_evaluations: int | None = None
+    cma_sigma: float | None = None
     out_dir: Path | None = None
     resume_dir: Path | None = None
     dask_address: str | None = None
@@ -86,6 +88,8 @@ class TrainRequest:
     hold_time: float | None = None
     # The tree shape (gflqr_cas.fuzzy.TREES): "paper" unless the preset names another.
     tree: str | None = None
+    # A trained controller to start from (a new run only; its copy is kept in the run).
+    start_from: Path | None = None
 
     def check(self) -> None:
         """Refuse values no run can use, naming the option, before any work."""
@@ -107,6 +111,7 @@ class TrainRequest:
                 ("--preset", self.preset),
                 ("--cases", self.n_cases),
                 ("--tree", self.tree),
+                ("--start-from", self.start_from),
             ):
                 if value is not None:
                     raise ConfigError(
@@ -262,26 +267,71 @@ def summarise(state: Any, ratios: np.ndarray, seconds: float, settings: Any) -> 
 # this job only says which settings the user gave on this command line.
 
 
-def _open_new_run(request: TrainRequest, cfg: Any, delays: tuple[int, ...]) -> Any:
-    """A new run directory for ``request`` (created, locked, ``config.json`` written)."""
+def _open_new_run(
+    request: TrainRequest, cfg: Any, delays: tuple[int, ...]
+) -> tuple[Any, np.ndarray | None]:
+    """A new run directory for ``request`` (created, locked, ``config.json`` written),
+    and the full chromosome of ``--start-from`` (checked first), kept in the run as
+    ``start_controller.json``."""
+    from ..artifacts import save_controller
     from ..rundir import create_run
 
-    overrides: dict[str, int | str | None] = {k: getattr(request, k) for k in _TRAIN_KEYS[1:]}
+    overrides: dict[str, Any] = {k: getattr(request, k) for k in _TRAIN_KEYS[1:]}
     settings = resolve_settings(request.preset, overrides, request.config_path)
     # The case count is checked against the arm's case set before anything is created.
     system = build(cfg)
     _cases(system, request.n_cases)
+    shape = run_tree_shape(request, system.n)
+    start = _start_controller(request.start_from, shape, settings.symmetry)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     path = Path(request.out_dir) if request.out_dir else Path("runs") / f"train-{stamp}"
-    return create_run(
+    run = create_run(
         output_dir(path, "--out"),
         settings=settings,
         config=cfg,
-        shape=run_tree_shape(request, system.n),
+        shape=shape,
         n_cases=request.n_cases,
         baseline_generations=request.baseline_generations,
         delays=delays,
     )
+    if start is None:
+        return run, None
+    try:
+        save_controller(start, run.path / START_CONTROLLER)
+    except BaseException:
+        run.close()
+        raise
+    return run, np.asarray(start.genes, dtype=np.int64)
+
+
+#: The copy of ``--start-from`` a run keeps beside its config.json.
+START_CONTROLLER = "start_controller.json"
+
+
+def _start_controller(path: Path | None, shape: Any, symmetry: str) -> Any:
+    """The controller of ``--start-from``, refused by name unless the run can start
+    from it: the run's tree shape, and mirror-symmetric when the run searches
+    symmetric trees (the search could not hold it otherwise)."""
+    from ..artifacts import load_controller
+    from ..genome import Genome
+
+    if path is None:
+        return None
+    ctrl = load_controller(path)
+    theirs, ours = asdict(ctrl.shape), asdict(shape)
+    if theirs != ours:
+        differ = ", ".join(
+            f"{k} {theirs[k]} (run: {ours[k]})" for k in ours if theirs[k] != ours[k]
+        )
+        raise ConfigError(f"--start-from '{path}' has another tree than the run: {differ}")
+    genome = Genome(shape, symmetry)
+    full = np.asarray(ctrl.genes, dtype=np.int64)[None]
+    if not np.array_equal(genome.expand(genome.reduce(full)), full):
+        raise ConfigError(
+            f"--start-from '{path}' is not a {symmetry}-symmetric tree, which the run "
+            "searches; give --symmetry none (or the symmetry it was trained with)"
+        )
+    return ctrl
 
 
 def _resume_run(request: TrainRequest) -> tuple[Any, Any, tuple[int, ...]]:
@@ -300,6 +350,7 @@ def _resume_run(request: TrainRequest) -> tuple[Any, Any, tuple[int, ...]]:
             "seed",
             "symmetry",
             "cma_evaluations",
+            "cma_sigma",
             "preset",
             "n_cases",
             "baseline_generations",
@@ -567,17 +618,20 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
     request.check()
     # Every check runs before anything is created or locked (rundir refuses, by name,
     # a resumed run's setting that would change its results).
+    start: np.ndarray | None = None  # a resumed run holds its own in the checkpoint
     if request.resume_dir is not None:
         run, sim, delays = _resume_run(request)
     else:
         cfg = model_config(request.config_path, request.urdf, request.gravity, request.tau_max)
         sim, delays = resolve_conditions(request, cfg, None)
-        run = _open_new_run(request, replace(cfg, sim=sim), delays)
+        run, start = _open_new_run(request, replace(cfg, sim=sim), delays)
     with run:
         settings, cfg, shape = run.settings, run.config, run.shape
         system = build(cfg)
         cases = _cases(system, run.n_cases)
         echo(f"run directory = {run.path}")
+        if start is not None:
+            echo(f"starting from {request.start_from} (kept as {run.path / START_CONTROLLER})")
         if len(delays) > 1 or sim.delay_steps or sim.settling != "first":
             echo(
                 f"deployment settings: delay_steps {', '.join(map(str, delays))}, "
@@ -617,6 +671,7 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
                     ),
                     conditions=[(loop, b) for _, loop, b in conditions] if conditions else None,
                     cma_progress=cma_progress,
+                    start=start,
                 )
             finally:
                 cma_bar.close()
