@@ -161,6 +161,14 @@ def _check_state(
             raise ArtifactError(f"{where}: island {i} has genes out of range")
         if not np.all(np.isfinite(isl.scores)) or not np.all(np.isfinite(isl.rates)):
             raise ArtifactError(f"{where}: island {i} has non-finite scores or rates")
+    start = state.start_genes
+    if start.size and (
+        start.dtype.kind not in "iu"
+        or start.shape != (n_genes,)
+        or start.min() < 0
+        or (card is not None and np.any(start >= card))
+    ):
+        raise ArtifactError(f"{where}: its start chromosome does not fit the run's genes")
 
 
 def _read_history_rows(path: Path) -> list[dict[str, float]]:

@@ -370,6 +370,12 @@ def test_checkpoint_refuses_other_settings_shapes_and_edits(tmp_path) -> None:
     checkpoint.save(path, state, {"run": "toy"}, exclude=frozenset({"history"}))
     with pytest.raises(ArtifactError, match="genes out of range"):
         load_checkpoint(tmp_path, cardinality=ga.card)
+    # A start chromosome (train --start-from) that cannot be one of the run's.
+    state.islands[0].genes[0, 0] = 0
+    state.start_genes = np.full(ga.n_genes + 1, 0, dtype=np.int64)
+    checkpoint.save(path, state, {"run": "toy"}, exclude=frozenset({"history"}))
+    with pytest.raises(ArtifactError, match="start chromosome"):
+        load_checkpoint(tmp_path, cardinality=ga.card)
     path.write_bytes(b"PK\x03\x04 not really")
     with pytest.raises(ArtifactError, match="damaged"):
         load_checkpoint(tmp_path)
