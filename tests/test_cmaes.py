@@ -377,3 +377,19 @@ def test_a_run_starts_from_a_trained_controller(cma_toml, tmp_path, monkeypatch)
         assert _train(out, 1, cma_toml, "--start-from", str(ctrl), *extra) == 1
         assert not (out / "config.json").exists()
     assert main(["train", "--resume", str(split), "--start-from", str(ctrl)]) == 1
+
+
+def test_a_small_raced_run_is_pinned(tmp_path) -> None:
+    """The scores of a small two-instance run, computed before the stage had a journal
+    (commit cad54d8): the journal and the start option change no number."""
+    toml = tmp_path / "cma.toml"
+    toml.write_text(
+        "[train]\npreset = 'default'\nsymmetry = 'odd'\ncma_evaluations = 300\n"
+        "cma_popsize = 8\ncma_strategies = 2\n"
+    )
+    run = tmp_path / "run"
+    assert _train(run, 2, toml) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["cma"]["evaluations"] == 304
+    assert summary["cma"]["score"] == 1.0873568615674634
+    assert summary["score"] == 1.0449697075566968
