@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 from gflqr_cas import fmu
-from gflqr_cas.artifacts import TrainedController, load_controller
+from gflqr_cas.artifacts import TrainedController
 from gflqr_cas.cli import main
-from gflqr_cas.dynamics import System, build_system
+from gflqr_cas.dynamics import System
 from gflqr_cas.fmu import libcosim
 from gflqr_cas.loop import ClosedLoop, Status
 from gflqr_cas.scenarios import case_arrays, training_cases
@@ -35,25 +35,17 @@ PICK = [0, 5, 13, 30, 44, 52, 66, 87]
 
 
 @pytest.fixture(scope="module")
-def shipped() -> tuple[TrainedController, System]:
-    ctrl = load_controller(SHIPPED)
-    return ctrl, build_system(ctrl.config)
-
-
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The shipped controller (FMI 2 and 3), its arm (FMI 2) and a hold/delay-1 variant."""
+def fmus(
+    shipped_fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Path]:
+    """The shipped controller (FMI 2 and 3) and its arm (FMI 2) from conftest, and a
+    hold/delay-1 variant."""
     root = tmp_path_factory.mktemp("libcosim")
     data = json.loads(SHIPPED.read_text())
     data["settings"]["sim"].update(settling="hold", hold_time=1.0, delay_steps=1)
     hold = root / "hold_delay1.json"
     hold.write_text(json.dumps(data))
-    return {
-        "Ctrl2": fmu.export_controller_file(SHIPPED, root / "Ctrl2.fmu", 2),
-        "Ctrl3": fmu.export_controller_file(SHIPPED, root / "Ctrl3.fmu", 3),
-        "Plant2": fmu.export_controller_file(SHIPPED, root / "Plant2.fmu", 2, plant=True),
-        "Hold2": fmu.export_controller_file(hold, root / "Hold2.fmu", 2),
-    }
+    return {**shipped_fmus, "Hold2": fmu.export_controller_file(hold, root / "Hold2.fmu", 2)}
 
 
 def _engine(ctrl: TrainedController, system: System, cases: list[int] | None, **sim: Any) -> Any:

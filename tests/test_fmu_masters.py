@@ -24,8 +24,7 @@ import numpy as np
 import pytest
 
 from gflqr_cas import fmu
-from gflqr_cas.artifacts import TrainedController, load_controller
-from gflqr_cas.dynamics import System, build_system
+from gflqr_cas.dynamics import System
 from gflqr_cas.loop import Settler, Status
 from gflqr_cas.scenarios import case_arrays, training_cases
 
@@ -38,22 +37,9 @@ ONE_MB = 1 << 20
 
 
 @pytest.fixture(scope="module")
-def shipped() -> tuple[TrainedController, System]:
-    ctrl = load_controller(SHIPPED)
-    return ctrl, build_system(ctrl.config)
-
-
-@pytest.fixture(scope="module")
-def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The shipped controller and its arm as FMUs, FMI 2 and 3 (exported once)."""
-    root = tmp_path_factory.mktemp("masters")
-    out = {}
-    for v in (2, 3):
-        out[f"Ctrl{v}"] = fmu.export_controller_file(SHIPPED, root / f"Ctrl{v}.fmu", v)
-        out[f"Plant{v}"] = fmu.export_controller_file(
-            SHIPPED, root / f"Plant{v}.fmu", v, plant=True
-        )
-    return out
+def fmus(shipped_fmus: dict[str, Path]) -> dict[str, Path]:
+    """The shipped controller and its arm as FMUs, FMI 2 and 3 (conftest: exported once)."""
+    return shipped_fmus
 
 
 @pytest.fixture(scope="module")
