@@ -24,7 +24,11 @@ __all__ = ["SCHEMA", "SpecialistBound", "load_bound", "save_bound", "shipped_bou
 
 SCHEMA = "gflqr-cas-specialist-bound"
 #: Bounds shipped as package data (``gflqr_cas/data``), looked up by tree and baseline.
-SHIPPED_BOUNDS = ("bound_planar2dof.json", "bound_planar2dof_fine.json")
+SHIPPED_BOUNDS = (
+    "bound_planar2dof.json",
+    "bound_planar2dof_fine.json",
+    "bound_planar2dof_hold_delay1.json",
+)
 
 
 @dataclass(frozen=True)

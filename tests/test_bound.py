@@ -117,3 +117,27 @@ def test_a_shipped_bound_is_for_the_shipped_baseline_and_below_its_trees_scores(
     for name in controllers:
         summary = json.loads((models / f"{name}_training_summary.json").read_text())
         assert bound.mean < summary.get("shipped", summary)["score"], name
+
+
+def test_the_deployment_bound_is_for_the_deployment_baseline() -> None:
+    """The packaged bound under the hold rule with a one-sample delay belongs to the
+    baseline of models/deployment.toml (the shipped deployment controller's), and the
+    controller's recorded score is above it."""
+    from pathlib import Path
+
+    from gflqr_cas.baseline import compute_baseline
+    from gflqr_cas.config import load_config
+    from gflqr_cas.dynamics import build_system
+    from gflqr_cas.scenarios import training_cases
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    system = build_system(load_config(models / "deployment.toml"))
+    cases = training_cases()
+    base = compute_baseline(system, cases)  # the shipped table: no optimisation here
+    bound = shipped_bound("paper", base.key)
+    assert bound is not None and list(bound.labels) == [c.label for c in cases]
+    assert "--config models/deployment.toml" in bound.command
+    summary = json.loads(
+        (models / "gflqr_planar2dof_hold_delay1_training_summary.json").read_text()
+    )
+    assert bound.mean < summary["shipped"]["score"]
