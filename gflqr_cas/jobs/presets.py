@@ -11,9 +11,10 @@ from __future__ import annotations
 PRESETS: dict[str, dict[str, int | str | bool]] = {
     # The default run (docs/design.md, "Training search: what bought what"): a CMA-ES
     # stage of 400,000 evaluations on the odd-symmetric genome (rounded to the grid),
-    # four instances raced by successive halving (at 240,000 with two, seed 1 stalled
-    # at 0.877 where the others reached 0.862; with four at 480,000 it reached 0.860,
-    # but that run took 15.4 min on 2 idle cores, over the 15 allowed), whose best
+    # two instances raced by successive halving (200,000 each, then 200,000 for the
+    # better: every seed 0-4 ends within 0.8611-0.8641; with four instances the first
+    # cut came after 33,000 evaluations each, and seed 3 lost its good start and
+    # stalled at 0.876; with two at 240,000, seed 1 stalled at 0.877), whose best
     # chromosomes seed the paper's island GA at paper island size for 40 generations,
     # scored on one case per mirror class (0.47 of the CPU time of 88 cases), with a
     # coordinate-descent polish of the run's best when the GA crawls.
@@ -26,7 +27,7 @@ PRESETS: dict[str, dict[str, int | str | bool]] = {
         "mirror_cases": True,
         "local_every": 5,
         "cma_evaluations": 400000,
-        "cma_strategies": 4,
+        "cma_strategies": 2,
     },
     # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
     # baseline for the paper's arm ships with the package), and below 1 (better than
