@@ -145,9 +145,9 @@ class JournalledScores:
         self._saved = self._t0
 
     @property
-    def replaying(self) -> bool:
-        """Whether the next batch still comes from the journal."""
-        return self._next < len(self._old.sizes)
+    def seconds(self) -> float:
+        """Wall time of the stage so far, over every session."""
+        return float(self._old.seconds + time.monotonic() - self._t0)
 
     def __call__(self, genes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         i, n, digest = self._next, len(genes), _batch_digest(genes)
@@ -178,7 +178,7 @@ class JournalledScores:
             np.asarray(self._digests, dtype=np.uint64),
             np.concatenate(self._scores),
             np.concatenate(self._order),
-            float(self._old.seconds + time.monotonic() - self._t0),
+            self.seconds,
         )
 
     def flush(self) -> None:
@@ -467,7 +467,7 @@ def seed_islands(
     state.cma_evaluations = found.evaluations
     state.cma_score = float(found.scores[0]) if len(found.scores) else float("inf")
     # Over every session of the stage (a replayed journal brings its own time).
-    state.cma_seconds = rec.journal().seconds
+    state.cma_seconds = rec.seconds
     state.seconds += state.cma_seconds
     ga.update_best(state)
     # Generation 0's row now describes the seeded islands.
