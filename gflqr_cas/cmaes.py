@@ -18,12 +18,13 @@ where the island GA needed 150,000 for 0.903.
 The stage restarts with a doubled population when a strategy stops (IPOP), and returns
 its best distinct chromosomes, which seed the GA's islands.
 
-A stage of 400,000 evaluations takes most of a default run (about 13 minutes on 2
-cores; hours under the hold rule with a delay). So that a stop inside it loses at most
-a minute, the stage keeps a journal (:class:`StageJournal`) of every batch it scored,
-and a resumed run replays it: the stage is a deterministic function of its settings and
-of the scores it is told, so feeding the recorded scores back reproduces its state bit
-for bit, at the cost of ``cma``'s own arithmetic only (docs/conventions.md §6).
+A stage of 400,000 evaluations takes most of a default run (12 to 25 minutes on 2
+cores, by machine; about an hour under the hold rule with a delay). So that a stop
+inside it loses at most a minute, the stage keeps a journal (:class:`StageJournal`) of
+every batch it scored, and a resumed run replays it: the stage is a deterministic
+function of its settings and of the scores it is told, so feeding the recorded scores
+back reproduces its state bit for bit, at the cost of ``cma``'s own arithmetic only
+(docs/conventions.md §6).
 """
 
 from __future__ import annotations

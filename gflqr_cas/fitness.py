@@ -80,6 +80,9 @@ class Evaluator:
         self.engine, self.ref, self.rep, self.column = self.conditions[0]
         self.map = map
         self.chunk = chunk
+        #: Closed-loop steps simulated by this evaluator so far (all conditions): the
+        #: work a generation did, which a progress bar's time left is predicted from.
+        self.steps_run = 0
 
     def _condition_costs(self, genes: np.ndarray) -> list[tuple[BatchResult, np.ndarray, int]]:
         """Per condition: the engine's results (chromosome-major), the case columns
@@ -100,6 +103,7 @@ class Evaluator:
                 chunk=chunk,
                 map=self.map,
             )
+            self.steps_run += int(res.steps.sum())
             out.append((res, column, n_ind))
         return out
 

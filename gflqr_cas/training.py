@@ -573,7 +573,7 @@ def run_training(
     *,
     resume: bool = False,
     map: Map | None = None,
-    progress: Callable[[GAState, GASettings], None] | None = None,
+    progress: Callable[[GAState, GASettings, int], None] | None = None,
     on_generation: Callable[[GAState], None] | None = None,
     conditions: Sequence[tuple[ClosedLoop | Engine, Baseline]] | None = None,
     cma_progress: Callable[[int, int, float], None] | None = None,
@@ -588,7 +588,10 @@ def run_training(
     stage runs after generation 0 (``cma_progress`` shows it) and is checkpointed when
     done. ``start`` (a full chromosome of ``shape``, symmetric under
     ``settings.symmetry``) is the first chromosome of generation 0 and the centre of
-    the CMA-ES stage (a new run only: a resumed run keeps its own).
+    the CMA-ES stage (a new run only: a resumed run keeps its own). ``progress(state,
+    settings, steps)`` is called before every generation and at the end, with the
+    closed-loop steps simulated so far in this session (what a generation's time
+    follows).
     """
     import signal
     import time
@@ -653,7 +656,7 @@ def run_training(
                 on_generation(state)
         while state.generation < settings.generations:
             if progress:
-                progress(state, settings)
+                progress(state, settings, evaluator.steps_run)
             t_gen = time.monotonic()
             state = ga.step(state)
             state.seconds += time.monotonic() - t_gen
@@ -664,7 +667,7 @@ def run_training(
             if on_generation:
                 on_generation(state)
         if progress:
-            progress(state, settings)
+            progress(state, settings, evaluator.steps_run)
     except KeyboardInterrupt:
         interrupted = True
         state = reload()

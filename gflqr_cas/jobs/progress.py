@@ -12,12 +12,17 @@ import sys
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import numpy as np
+
 
 class Bar(Protocol):
     """What a job drives: ``update(done, total, **postfix)`` and ``close()``."""
 
-    def update(self, done: int, total: int, **postfix: str) -> None:
-        """Show ``done`` of ``total`` (and name = value extras)."""
+    def update(
+        self, done: int, total: int, *, remaining: float | None = None, **postfix: str
+    ) -> None:
+        """Show ``done`` of ``total`` (``remaining``: predicted seconds left; name =
+        value extras)."""
 
     def close(self) -> None:
         """Finish the bar."""
@@ -25,6 +30,48 @@ class Bar(Protocol):
 
 #: ``factory(description, unit)`` gives a :class:`Bar`.
 BarFactory = Callable[[str, str], Bar]
+
+
+class WorkClock:
+    """Time left of a loop whose iterations do unequal, falling amounts of work.
+
+    A GA generation costs its evaluations times the closed-loop steps each one runs,
+    and the steps fall as the population learns to settle: early trees that never
+    settle run to ``t_max``, and restarts of stagnant islands bring in bursts of
+    them. A rate averaged since the start (tqdm's, as the bar drives it) therefore
+    predicted a quick run's end 43 % late at 5 % of it (docs/design.md, "Progress
+    and its ETA"). This clock splits a generation's time into seconds per step (the
+    machine and its load, taken over the last ``window`` generations) and steps per
+    evaluation; the remaining generations are priced at the recent evaluations per
+    generation times the lower quartile of the recent steps per evaluation: the work
+    of a population that settles, which the run tends to, above which failures are
+    excursions.
+    """
+
+    def __init__(self, window: int = 10) -> None:
+        self.window = window
+        self._seconds: list[float] = []
+        self._work: list[float] = []
+        self._items: list[float] = []
+
+    def add(self, seconds: float, work: float, items: float) -> None:
+        """Record one iteration: its wall ``seconds``, its ``work`` (steps) and
+        ``items`` (evaluations)."""
+        if work > 0 and items > 0:
+            self._seconds.append(seconds)
+            self._work.append(work)
+            self._items.append(items)
+
+    def remaining(self, left: int) -> float | None:
+        """Predicted seconds for ``left`` more iterations (``None`` before any)."""
+        if not self._work:
+            return None
+        sec = np.array(self._seconds[-self.window :])
+        work = np.array(self._work[-self.window :])
+        items = np.array(self._items[-self.window :])
+        per_work = sec.sum() / work.sum()
+        floor = float(np.percentile(work / items, 25))
+        return max(0, left) * per_work * float(items.mean()) * floor
 
 
 class TerminalBar:
@@ -35,8 +82,14 @@ class TerminalBar:
         self.unit = unit
         self._bar: Any = None
 
-    def update(self, done: int, total: int, **postfix: str) -> None:
-        """Show ``done`` of ``total``; the first call creates the bar starting at ``done``."""
+    def update(
+        self, done: int, total: int, *, remaining: float | None = None, **postfix: str
+    ) -> None:
+        """Show ``done`` of ``total``; the first call creates the bar starting at ``done``.
+
+        ``remaining`` (seconds), when the job can predict it better than a rate can,
+        is shown as the time left in place of tqdm's.
+        """
         if self._bar is None:
             from tqdm import tqdm
 
@@ -51,6 +104,13 @@ class TerminalBar:
             )
         self._bar.total = total
         self._bar.n = done
+        if remaining is not None:
+            from tqdm import tqdm
+
+            left = tqdm.format_interval(remaining)
+            self._bar.bar_format = (
+                "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<" + left + ", {rate_fmt}{postfix}]"
+            )
         if postfix:
             self._bar.set_postfix(refresh=False, **postfix)
         self._bar.refresh()
@@ -67,10 +127,14 @@ class SilentBar:
 
     def __init__(self, desc: str = "", unit: str = "") -> None:
         self.last: tuple[int, int] | None = None
+        self.remaining: float | None = None
 
-    def update(self, done: int, total: int, **postfix: str) -> None:
-        """Remember the last position only."""
+    def update(
+        self, done: int, total: int, *, remaining: float | None = None, **postfix: str
+    ) -> None:
+        """Remember the last position (and predicted time left) only."""
         self.last = (done, total)
+        self.remaining = remaining
 
     def close(self) -> None:
         """Nothing to close."""

@@ -29,7 +29,7 @@ from ..tables import Column, write_table
 from .baseline import computed_baseline, sim_from_flags, write_baseline_csv
 from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
 from .presets import DEFAULT_PRESET, PRESET_TREES, PRESETS
-from .progress import BarFactory, no_bars
+from .progress import BarFactory, WorkClock, no_bars
 from .trees import BOUND_KEYS
 
 __all__ = ["PRESETS", "TrainRequest", "TrainResult", "resolve_settings", "train"]
@@ -459,16 +459,33 @@ def _baseline(
     return base
 
 
-def _ga_progress(bars: BarFactory) -> tuple[Callable[[Any, Any], None], Callable[[], None]]:
+def _ga_progress(
+    bars: BarFactory,
+) -> tuple[Callable[[Any, Any, int], None], Callable[[], None]]:
+    """The GA bar, its time left priced by :class:`WorkClock` from each generation's
+    seconds, simulated steps and evaluations."""
     bar = bars("GA", "gen")
+    clock = WorkClock()
+    last: dict[str, float] = {}
 
-    def progress(state: Any, settings: Any) -> None:
-        last = state.history[-1]
+    def progress(state: Any, settings: Any, steps: int) -> None:
+        now = time.monotonic()
+        if last and state.generation > last["generation"]:
+            clock.add(
+                now - last["time"],
+                steps - last["steps"],
+                (state.evaluations - last["evaluations"])
+                / (state.generation - last["generation"]),
+            )
+        last.update(
+            time=now, steps=steps, evaluations=state.evaluations, generation=state.generation
+        )
         bar.update(
             state.generation,
             settings.generations,
+            remaining=clock.remaining(settings.generations - state.generation),
             best=f"{state.best_score:.4f}",
-            mean=f"{last['mean']:.4f}",
+            mean=f"{state.history[-1]['mean']:.4f}",
         )
 
     return progress, bar.close
