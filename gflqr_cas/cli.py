@@ -527,11 +527,18 @@ def validate_fmu(fmu_path: str, as_json: bool, master: str | None) -> int:
 )
 @click.option("--sweeps", default=3, show_default=True, help="Passes over all genes (at most).")
 @click.option("--seed", default=0, show_default=True, help="Seed of the gene order.")
-def polish(controller: str, out_path: str, sweeps: int, seed: int) -> int:
+@click.option(
+    "--plant",
+    "plants",
+    multiple=True,
+    help="Also polish on the arm scaled by these factors, k_m1,..,k_l1,.. (e.g. "
+    "0.9,0.9,0.9,0.9, the light arm); repeatable. The score stays the nominal one.",
+)
+def polish(controller: str, out_path: str, sweeps: int, seed: int, plants: tuple[str, ...]) -> int:
     """Greedy local search on a trained controller's genes (a memetic polish)."""
     from .jobs.polish import polish as job
 
-    r = job(controller, out_path, sweeps=sweeps, seed=seed, bars=_bars())
+    r = job(controller, out_path, sweeps=sweeps, seed=seed, plants=plants, bars=_bars())
     click.echo(f"score = {r.before:.4f} -> {r.after:.4f} after {r.sweeps} sweeps")
     click.echo(f"cases below 1 = {r.cases_below_one}/{r.cases}")
     click.echo(f"controller = {r.path}")

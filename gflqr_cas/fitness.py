@@ -39,6 +39,11 @@ class Evaluator:
     the mean of all ratios, as every condition has the same cases. Without them the
     one condition is ``(engine or the system's GF-LQR loop, baseline)``.
 
+    ``plants`` gives each condition its plant scale factors (``[k_m1..k_mn,
+    k_l1..k_ln]``, default ones): the same law on a lighter or heavier arm, against
+    that condition's baseline, e.g. the nominal one, so that training sees where a
+    one-sample delay's margin is smallest (docs/conventions.md §9).
+
     With ``mirror`` (mirror-symmetric trees on a plant without gravity), each
     condition runs one case per mirror class and gives every case its class's ratio
     (docs/conventions.md §6, ``mirror_cases``).
@@ -56,6 +61,7 @@ class Evaluator:
         chunk: int = 1024,
         mirror: bool = False,
         conditions: Sequence[tuple[ClosedLoop | Engine, Baseline]] | None = None,
+        plants: Sequence[Sequence[float] | np.ndarray] | None = None,
     ) -> None:
         self.shape = shape
         if conditions is None:
@@ -76,6 +82,20 @@ class Evaluator:
             else:
                 rep, column = np.arange(len(cases)), np.arange(len(cases))
             self.conditions.append((eng, ref, rep, column))
+        # Plant scale factors per condition ([k_m1..k_mn, k_l1..k_ln], as the
+        # robustness study draws them); the nominal arm unless given.
+        if plants is None:
+            self.plants = [np.ones(eng.nplant) for eng, *_ in self.conditions]
+        else:
+            self.plants = [np.asarray(k, dtype=float) for k in plants]
+            if len(self.plants) != len(self.conditions) or any(
+                k.shape != (eng.nplant,) or not np.all(np.isfinite(k) & (k > 0))
+                for k, (eng, *_) in zip(self.plants, self.conditions, strict=False)
+            ):
+                raise ValueError(
+                    "plants: one vector of positive plant factors per condition, "
+                    f"{self.conditions[0][0].nplant} each"
+                )
         # The first condition's, for callers that score one condition.
         self.engine, self.ref, self.rep, self.column = self.conditions[0]
         self.map = map
@@ -91,7 +111,7 @@ class Evaluator:
         vecs = np.array([decode(self.shape, row).to_vector() for row in g])
         n_ind = len(g)
         out = []
-        for engine, _ref, rep, column in self.conditions:
+        for (engine, _ref, rep, column), plant in zip(self.conditions, self.plants, strict=True):
             n_cases = len(rep)
             n_runs = n_ind * n_cases
             chunk = self._piece_size(n_runs, engine.threads)
@@ -99,7 +119,7 @@ class Evaluator:
                 np.tile(self.x0[rep], (n_ind, 1)),
                 np.tile(self.xs[rep], (n_ind, 1)),
                 np.repeat(vecs, n_cases, axis=0),
-                np.ones(engine.nplant),
+                plant,
                 chunk=chunk,
                 map=self.map,
             )

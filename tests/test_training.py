@@ -257,6 +257,64 @@ def test_polish_command_never_makes_a_controller_worse(straight_run, tmp_path, c
     assert data["training"]["polish"]["scores"][0] == pytest.approx(before, abs=1e-4)
 
 
+def test_polish_on_scaled_arms_scores_them_and_keeps_the_nominal_score(
+    straight_run, tmp_path, capsys
+) -> None:
+    """``--plant``: the objective adds the cases on the scaled arm, run by the engine with
+    those factors; with unit factors it is the plain polish exactly; the file's score
+    is the nominal one; a wrong vector is refused by name."""
+    import json
+
+    from gflqr_cas.artifacts import load_controller
+    from gflqr_cas.baseline import compute_baseline
+    from gflqr_cas.scenarios import case_arrays, training_cases
+    from gflqr_cas.training import Evaluator
+
+    src = straight_run / "best_controller.json"
+    ctrl = load_controller(src)
+    from gflqr_cas.dynamics import build_system
+
+    system = build_system(ctrl.config)
+    cases = training_cases()[: ctrl.training["n_cases"]]
+    base = compute_baseline(system, cases)
+    light = np.array([0.9, 0.9, 0.9, 0.9])
+    nominal = Evaluator(system, ctrl.shape, cases, base)
+    both = Evaluator(
+        system,
+        ctrl.shape,
+        cases,
+        None,
+        conditions=[(nominal.engine, base)] * 2,
+        plants=[np.ones(4), light],
+    )
+    x0, xs = case_arrays(cases)
+    on_light = nominal.engine.run(x0, xs, ctrl.vector, light).cost / base.cost
+    got = both.condition_ratios(ctrl.genes[None, :])
+    np.testing.assert_array_equal(got[1][0], on_light)
+    np.testing.assert_array_equal(got[0][0], nominal.ratios(ctrl.genes[None, :])[0])
+
+    plain, unit = tmp_path / "plain.json", tmp_path / "unit.json"
+    assert main(["polish", str(src), "-o", str(plain), "--sweeps", "1"]) == 0
+    assert main(["polish", str(src), "-o", str(unit), "--sweeps", "1", "--plant", "1,1,1,1"]) == 0
+    a, b = (json.loads(p.read_text()) for p in (plain, unit))
+    assert a["chromosome"] == b["chromosome"] and b["training"]["polish"]["plants"] == [[1.0] * 4]
+    lit = tmp_path / "light.json"
+    capsys.readouterr()
+    assert (
+        main(["polish", str(src), "-o", str(lit), "--sweeps", "1", "--plant", "0.9,0.9,0.9,0.9"])
+        == 0
+    )
+    out = capsys.readouterr().out
+    polished = load_controller(lit)
+    score = float(nominal(polished.genes[None, :])[0])
+    assert polished.training["score"] == score
+    assert f"-> {score:.4f}" in out
+    for bad in ("0.9,0.9,0.9", "0.9,0.9,0.9,-1", "a,b,c,d"):
+        assert main(["polish", str(src), "-o", str(tmp_path / "x.json"), "--plant", bad]) == 1
+        assert "--plant takes 4 positive factors" in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
+
+
 def test_resume_of_a_run_that_predates_symmetry(tmp_path) -> None:
     """A config.json without 'symmetry' (older runs) resumes as the full-tree run it was."""
     import json

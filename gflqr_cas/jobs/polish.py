@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,9 +33,17 @@ def polish(
     *,
     sweeps: int = 3,
     seed: int = 0,
+    plants: Sequence[str] = (),
     bars: BarFactory = no_bars,
 ) -> PolishResult:
     """Polish a controller's genes against its training cases; save a new controller.
+
+    ``plants`` (``"k_m1,...,k_mn,k_l1,...,k_ln"`` each, as ``--plant`` takes them)
+    adds, for every one, the same cases on that scaled arm to the objective, against
+    the same nominal baseline: the objective is the mean of the nominal score and
+    theirs, so that the polish repairs what fails on, say, the light arm under a
+    one-sample delay. The file's score (and ``PolishResult``'s) stay the nominal
+    score; the objective is recorded beside it.
 
     The new file records where it came from by file name only (``polish.from``): a
     controller file is shipped and shared, and must not carry this machine's paths.
@@ -52,12 +61,23 @@ def polish(
     out = check_output_path(out_path)
     ctrl = load_controller(controller_path)
     system = build(ctrl.config)
+    factors = [_plant(text, system.n) for text in plants]
     n_cases = ctrl.training.get("n_cases")
     cases = training_cases(ctrl.config.cases, n_joints=system.n)
     if isinstance(n_cases, int) and n_cases < len(cases):
         cases = cases[:n_cases]
     base = compute_baseline(system, cases)
-    evaluator = Evaluator(system, ctrl.shape, cases, base)
+    nominal = Evaluator(system, ctrl.shape, cases, base)
+    evaluator = nominal
+    if factors:
+        evaluator = Evaluator(
+            system,
+            ctrl.shape,
+            cases,
+            None,
+            conditions=[(nominal.engine, base)] * (1 + len(factors)),
+            plants=[np.ones(2 * system.n), *factors],
+        )
     bar = bars("polish (genes tried)", "gene")
 
     def progress(done: int, total: int, score: float) -> None:
@@ -70,7 +90,9 @@ def polish(
         )
     finally:
         bar.close()
-    ratios = evaluator.ratios(genes)[0]
+    ratios = nominal.ratios(genes)[0]
+    before = float(nominal(ctrl.genes[None, :])[0]) if factors else float(history[0])
+    after = float(ratios.mean()) if factors else float(score)
     training: dict[str, Any] = dict(ctrl.training)
     training["polish"] = {
         "from": Path(controller_path).name,
@@ -79,13 +101,30 @@ def polish(
         "scores": history,
         "seconds": round(time.monotonic() - t0, 1),
     }
-    training["score"] = score
+    if factors:
+        # ``scores`` are the objective's (nominal and scaled arms together).
+        training["polish"]["plants"] = [k.tolist() for k in factors]
+    training["score"] = after
     save_controller(make_controller(system, ctrl.shape, genes, training=training), out)
     return PolishResult(
-        before=float(history[0]),
-        after=float(score),
+        before=before,
+        after=after,
         sweeps=len(history) - 1,
         cases_below_one=int(np.sum(ratios < 1)),
         cases=len(cases),
         path=out,
     )
+
+
+def _plant(text: str, n: int) -> np.ndarray:
+    """``--plant``'s ``2 n`` positive plant factors, or an error naming the option."""
+    try:
+        k = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        k = np.zeros(0)
+    if k.shape != (2 * n,) or not np.all(np.isfinite(k) & (k > 0)):
+        raise ConfigError(
+            f"--plant takes {2 * n} positive factors k_m1..k_m{n},k_l1..k_l{n} for this "
+            f"{n}-joint arm, got '{text}'"
+        )
+    return k
