@@ -309,6 +309,16 @@ def test_polish_on_scaled_arms_scores_them_and_keeps_the_nominal_score(
     score = float(nominal(polished.genes[None, :])[0])
     assert polished.training["score"] == score
     assert f"-> {score:.4f}" in out
+    # A polish of a polished tree keeps the earlier record, and the report says both.
+    again = tmp_path / "again.json"
+    assert main(["polish", str(lit), "-o", str(again), "--sweeps", "1"]) == 0
+    record = json.loads(again.read_text())["training"]["polish"]
+    assert "plants" not in record and record["previous"]["plants"] == [[0.9] * 4]
+    from gflqr_cas.jobs.report import _polish_sentence
+
+    said = _polish_sentence(record)
+    assert said.count("`gflqr-cas polish`") == 2 and "(0.9, 0.9, 0.9, 0.9)" in said
+    assert _polish_sentence(None) == ""
     for bad in ("0.9,0.9,0.9", "0.9,0.9,0.9,-1", "a,b,c,d"):
         assert main(["polish", str(src), "-o", str(tmp_path / "x.json"), "--plant", bad]) == 1
         assert "--plant takes 4 positive factors" in capsys.readouterr().err

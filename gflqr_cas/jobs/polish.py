@@ -104,6 +104,9 @@ def polish(
     if factors:
         # ``scores`` are the objective's (nominal and scaled arms together).
         training["polish"]["plants"] = [k.tolist() for k in factors]
+    if isinstance(ctrl.training.get("polish"), dict):
+        # A polish of a polished tree keeps the record of the earlier one(s).
+        training["polish"]["previous"] = ctrl.training["polish"]
     training["score"] = after
     save_controller(make_controller(system, ctrl.shape, genes, training=training), out)
     return PolishResult(

@@ -23,6 +23,35 @@ from .common import controller_and_system, input_dir, output_dir
 from .figures import check_study_dir, figures
 
 
+def _polish_steps(polish: Any) -> list[str]:
+    """Each ``gflqr-cas polish`` a tree went through, oldest first."""
+    if not isinstance(polish, dict):
+        return []
+    plants = polish.get("plants") or []
+    on = (
+        " with the cases also run on the arm scaled by "
+        + " and ".join("(" + ", ".join(f"{k:g}" for k in p) + ")" for p in plants)
+        + " (masses, then lengths) in its objective"
+        if plants
+        else ""
+    )
+    scores = polish.get("scores") or []
+    moved = f", objective {scores[0]:.4f} -> {scores[-1]:.4f}" if len(scores) > 1 else ""
+    step = f"`gflqr-cas polish`, {polish.get('sweeps', '?')} sweeps{on}{moved}"
+    return [*_polish_steps(polish.get("previous")), step]
+
+
+def _polish_sentence(polish: Any) -> str:
+    """What ``gflqr-cas polish`` did to the tree after training, if it did."""
+    steps = _polish_steps(polish)
+    if not steps:
+        return ""
+    return (
+        " Then polished (" + "), then again (".join(steps) + "; docs/conventions.md §9); "
+        "the score below is the nominal one."
+    )
+
+
 def per_case_columns(n_joints: int = 2) -> tuple[Column, ...]:
     """Columns of the per-case table (``per_case.csv`` and its Markdown): one IAC per
     joint and controller (``n_joints = 2``: :data:`PER_CASE_COLUMNS`)."""
@@ -107,7 +136,7 @@ def _tree_line(shape: Any) -> list[str]:
 def bound_section(
     bound_path: str | Path | None, shape: Any, base: Any, rows: list[dict[str, Any]]
 ) -> list[str]:
-    """"What the tree can do": the specialist bound (:mod:`gflqr_cas.bound`) and the gap.
+    """ "What the tree can do": the specialist bound (:mod:`gflqr_cas.bound`) and the gap.
 
     From ``bound_path`` (refused by name if it is of another tree, baseline or case
     list), else from the package's bound for this tree and baseline; nothing if none.
@@ -473,7 +502,8 @@ def report(
             f"run per training case."
             if isinstance(evaluations, int)
             else ""
-        ),
+        )
+        + _polish_sentence(training.get("polish")),
         "",
         *_tree_line(ctrl.shape),
         *_trained_for(system.cfg.sim, training),
