@@ -576,7 +576,7 @@ def run_training(
     progress: Callable[[GAState, GASettings, int], None] | None = None,
     on_generation: Callable[[GAState], None] | None = None,
     conditions: Sequence[tuple[ClosedLoop | Engine, Baseline]] | None = None,
-    cma_progress: Callable[[int, int, float], None] | None = None,
+    cma_progress: Callable[[int, int, float, int], None] | None = None,
     start: np.ndarray | None = None,
 ) -> TrainOutcome:
     """Train, checkpointing after every generation; Ctrl-C/SIGTERM stop cleanly.
@@ -591,7 +591,8 @@ def run_training(
     the CMA-ES stage (a new run only: a resumed run keeps its own). ``progress(state,
     settings, steps)`` is called before every generation and at the end, with the
     closed-loop steps simulated so far in this session (what a generation's time
-    follows).
+    follows); ``cma_progress(done, budget, best, steps)`` likewise after every
+    CMA-ES iteration.
     """
     import signal
     import time
@@ -643,7 +644,9 @@ def run_training(
         if settings.cma_evaluations and not state.cma_done:
             ga.cma_stage(
                 state,
-                cma_progress,
+                None
+                if cma_progress is None
+                else lambda d, t, b: cma_progress(d, t, b, evaluator.steps_run),
                 journal=load_journal(run_dir, ckpt_settings),
                 save_journal=lambda j: save_journal(j, run_dir, ckpt_settings),
             )

@@ -26,6 +26,8 @@ def test_work_clock_prices_the_rest_at_the_work_of_a_settled_population() -> Non
     for _ in range(10):
         clock.add(seconds=2.0, work=1000, items=100)
     assert clock.remaining(3) == pytest.approx(3 * 2.0)
+    # In items (a CMA-ES bar counts evaluations): 0.002 s a step, 10 steps each.
+    assert clock.remaining_items(50) == pytest.approx(50 * 0.002 * 10)
     # A generation that ran nothing (nothing to learn from) is left out.
     clock.add(seconds=5.0, work=0, items=0)
     assert clock.remaining(1) == pytest.approx(2.0)
@@ -78,6 +80,26 @@ def test_a_training_run_gives_its_ga_bar_a_time_left(tmp_path) -> None:
     left = [r for _, _, r in ga[1:]]
     assert all(r is not None and np.isfinite(r) and r >= 0 for r in left)
     assert left[-1] == 0.0 and left[0] > 0
+
+
+def test_the_cma_es_bar_gets_a_time_left_too(tmp_path) -> None:
+    from gflqr_cas.jobs.train import TrainRequest, train
+
+    bars = _Bars()
+    request = TrainRequest(
+        pop_size=4,
+        islands=2,
+        generations=1,
+        seed=1,
+        n_cases=3,
+        baseline_generations=3,
+        cma_evaluations=120,
+        out_dir=tmp_path / "run",
+    )
+    train(request, echo=lambda _: None, bars=bars)
+    cma = bars.made["CMA-ES"]
+    assert cma[0][2] is None and cma[-1][0] == cma[-1][1] == 120
+    assert all(r is not None and r >= 0 for _, _, r in cma[1:]) and cma[-1][2] == 0.0
 
 
 def test_the_evaluator_counts_the_steps_the_engine_ran() -> None:

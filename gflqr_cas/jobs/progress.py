@@ -64,6 +64,14 @@ class WorkClock:
 
     def remaining(self, left: int) -> float | None:
         """Predicted seconds for ``left`` more iterations (``None`` before any)."""
+        if not self._items:
+            return None
+        items = float(np.mean(self._items[-self.window :]))
+        return self.remaining_items(max(0, left) * items)
+
+    def remaining_items(self, left: float) -> float | None:
+        """Predicted seconds for ``left`` more items (evaluations), wherever the
+        iterations fall (``None`` before any iteration)."""
         if not self._work:
             return None
         sec = np.array(self._seconds[-self.window :])
@@ -71,7 +79,7 @@ class WorkClock:
         items = np.array(self._items[-self.window :])
         per_work = sec.sum() / work.sum()
         floor = float(np.percentile(work / items, 25))
-        return max(0, left) * per_work * float(items.mean()) * floor
+        return max(0.0, left) * per_work * floor
 
 
 class TerminalBar:

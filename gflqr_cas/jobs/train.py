@@ -474,8 +474,7 @@ def _ga_progress(
             clock.add(
                 now - last["time"],
                 steps - last["steps"],
-                (state.evaluations - last["evaluations"])
-                / (state.generation - last["generation"]),
+                (state.evaluations - last["evaluations"]) / (state.generation - last["generation"]),
             )
         last.update(
             time=now, steps=steps, evaluations=state.evaluations, generation=state.generation
@@ -668,8 +667,21 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
         progress, close_bar = _ga_progress(bars)
         cma_bar = bars("CMA-ES", "eval")
 
-        def cma_progress(done: int, total: int, best: float) -> None:
-            cma_bar.update(done, total, best=f"{best:.4f}")
+        cma_clock = WorkClock()
+        cma_last: dict[str, float] = {}
+
+        def cma_progress(done: int, total: int, best: float, steps: int) -> None:
+            # Priced like the GA's generations: an iteration's evaluations and steps;
+            # a replayed (journalled) iteration simulates nothing and is left out.
+            now = time.monotonic()
+            if cma_last and done > cma_last["done"]:
+                cma_clock.add(
+                    now - cma_last["time"], steps - cma_last["steps"], done - cma_last["done"]
+                )
+            cma_last.update(time=now, steps=steps, done=done)
+            cma_bar.update(
+                done, total, remaining=cma_clock.remaining_items(total - done), best=f"{best:.4f}"
+            )
 
         with dask_pool(request.dask_address) as map_fn:
             try:
