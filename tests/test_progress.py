@@ -58,23 +58,27 @@ class _Bars:
         return Recording(desc, unit)
 
 
-def test_a_training_run_gives_its_ga_bar_a_time_left(tmp_path) -> None:
-    """From the second update on the bar has a prediction; at the end it is zero."""
+def _bars_of_a_small_run(tmp_path, **settings) -> dict[str, list]:  # type: ignore[no-untyped-def]
+    """Every bar update of a real training run on 3 cases, 2 islands of 4."""
     from gflqr_cas.jobs.train import TrainRequest, train
 
     bars = _Bars()
     request = TrainRequest(
-        preset="quick",
         pop_size=4,
         islands=2,
-        generations=4,
         seed=1,
         n_cases=3,
         baseline_generations=3,
         out_dir=tmp_path / "run",
+        **settings,
     )
     train(request, echo=lambda _: None, bars=bars)
-    ga = bars.made["GA"]
+    return bars.made
+
+
+def test_a_training_run_gives_its_ga_bar_a_time_left(tmp_path) -> None:
+    """From the second update on the bar has a prediction; at the end it is zero."""
+    ga = _bars_of_a_small_run(tmp_path, preset="quick", generations=4)["GA"]
     assert [d for d, _, _ in ga] == [0, 1, 2, 3, 4]
     assert ga[0][2] is None
     left = [r for _, _, r in ga[1:]]
@@ -83,21 +87,7 @@ def test_a_training_run_gives_its_ga_bar_a_time_left(tmp_path) -> None:
 
 
 def test_the_cma_es_bar_gets_a_time_left_too(tmp_path) -> None:
-    from gflqr_cas.jobs.train import TrainRequest, train
-
-    bars = _Bars()
-    request = TrainRequest(
-        pop_size=4,
-        islands=2,
-        generations=1,
-        seed=1,
-        n_cases=3,
-        baseline_generations=3,
-        cma_evaluations=120,
-        out_dir=tmp_path / "run",
-    )
-    train(request, echo=lambda _: None, bars=bars)
-    cma = bars.made["CMA-ES"]
+    cma = _bars_of_a_small_run(tmp_path, generations=1, cma_evaluations=120)["CMA-ES"]
     assert cma[0][2] is None and cma[-1][0] == cma[-1][1] == 120
     assert all(r is not None and r >= 0 for _, _, r in cma[1:]) and cma[-1][2] == 0.0
 

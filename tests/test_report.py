@@ -160,3 +160,18 @@ def test_report_states_a_bound_file_and_refuses_one_of_another_baseline(
     assert "computed against baseline 0000" in capsys.readouterr().err
     assert not (out2 / "report.md").exists()
 
+
+def test_the_report_says_whether_the_tree_treats_mirror_pairs_alike() -> None:
+    """An odd-genome tree is mirror-symmetric; one changed gene makes it not."""
+    import dataclasses
+
+    from gflqr_cas.artifacts import load_controller
+    from gflqr_cas.jobs.report import _mirror_symmetric
+
+    ctrl = load_controller(Path(__file__).resolve().parents[1] / "models" / "gflqr_planar2dof.json")
+    assert _mirror_symmetric(ctrl)
+    genes = ctrl.genes.copy()
+    from gflqr_cas.genome import gene_cardinality
+
+    genes[0] = (genes[0] + 1) % gene_cardinality(ctrl.shape)[0]
+    assert not _mirror_symmetric(dataclasses.replace(ctrl, genes=genes))

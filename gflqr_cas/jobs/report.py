@@ -23,6 +23,21 @@ from .common import controller_and_system, input_dir, output_dir
 from .figures import check_study_dir, figures
 
 
+def _mirror_symmetric(ctrl: Any) -> bool:
+    """Whether the tree's genes are those of an odd or even genome (docs/conventions.md §5)."""
+    from ..genome import Genome
+
+    for symmetry in ("odd", "even"):
+        try:
+            genome = Genome(ctrl.shape, symmetry)
+            back = genome.expand(genome.reduce(ctrl.genes[None, :]))[0]
+        except (ValueError, IndexError):
+            continue
+        if np.array_equal(back, ctrl.genes):
+            return True
+    return False
+
+
 def _polish_steps(polish: Any) -> list[str]:
     """Each ``gflqr-cas polish`` a tree went through, oldest first."""
     if not isinstance(polish, dict):
@@ -546,8 +561,13 @@ def report(
         f"J = Ts + {_cost_terms(system.n)} (docs/conventions.md §2) is in seconds. The "
         f"cases come in mirror-image pairs, {_mirror_pair(system.n)}: for the "
         "arm in space the dynamics and a mirror-symmetric tree treat both alike "
-        "(docs/conventions.md §3), so their rows agree to rounding; they are not "
-        "duplicates of one run.",
+        + (
+            "(docs/conventions.md §3), so their rows agree to rounding; they are not "
+            "duplicates of one run."
+            if _mirror_symmetric(ctrl)
+            else "(docs/conventions.md §3). This tree is not mirror-symmetric (its "
+            "genes are not those of an odd or even genome), so the rows of a pair differ."
+        ),
         "",
         md_table(rows, _md_keys(system.n)),
         "",
