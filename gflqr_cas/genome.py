@@ -429,6 +429,12 @@ class Genome:
         out[:, self.source[cols]] = f[:, cols]
         return out
 
+    def holds(self, full: np.ndarray) -> bool:
+        """Whether these full chromosomes (rows) lie in this search space: a tree
+        trained in another, or polished gene by gene, may not."""
+        f = np.atleast_2d(np.asarray(full, dtype=np.int64))
+        return bool(np.array_equal(self.expand(self.reduce(f)), f))
+
     def random(self, rng: np.random.Generator) -> np.ndarray:
         """A uniformly random searched chromosome."""
         return rng.integers(0, self.gene_cardinality, dtype=np.int64)

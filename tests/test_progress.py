@@ -26,8 +26,12 @@ def test_work_clock_prices_the_rest_at_the_work_of_a_settled_population() -> Non
     for _ in range(10):
         clock.add(seconds=2.0, work=1000, items=100)
     assert clock.remaining(3) == pytest.approx(3 * 2.0)
-    # In items (a CMA-ES bar counts evaluations): 0.002 s a step, 10 steps each.
-    assert clock.remaining_items(50) == pytest.approx(50 * 0.002 * 10)
+    # A bar that counts evaluations (CMA-ES): each iteration spans its items, so the
+    # rest is priced per evaluation: 0.002 s a step, 10 steps each.
+    per_eval = WorkClock(window=10)
+    for _ in range(10):
+        per_eval.add(seconds=2.0, work=1000, items=100, span=100)
+    assert per_eval.remaining(50) == pytest.approx(50 * 0.002 * 10)
     # A generation that ran nothing (nothing to learn from) is left out.
     clock.add(seconds=5.0, work=0, items=0)
     assert clock.remaining(1) == pytest.approx(2.0)

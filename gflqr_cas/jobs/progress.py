@@ -9,6 +9,7 @@ stuck at 0 %, and a resumed job's rate counts from where it resumed.
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -53,33 +54,41 @@ class WorkClock:
         self._seconds: list[float] = []
         self._work: list[float] = []
         self._items: list[float] = []
+        self._span: list[float] = []
+        self._last: tuple[float, float, float, float] | None = None
 
-    def add(self, seconds: float, work: float, items: float) -> None:
-        """Record one iteration: its wall ``seconds``, its ``work`` (steps) and
-        ``items`` (evaluations)."""
-        if work > 0 and items > 0:
+    def add(self, seconds: float, work: float, items: float, span: float = 1) -> None:
+        """Record one iteration: its wall ``seconds``, its ``work`` (steps), its
+        ``items`` (evaluations) and ``span``, how far it moved the bar (1 generation;
+        for a bar that counts evaluations, ``items``). One without work (nothing
+        simulated, e.g. replayed from a journal) is left out."""
+        if work > 0 and items > 0 and span > 0:
             self._seconds.append(seconds)
             self._work.append(work)
             self._items.append(items)
+            self._span.append(span)
 
-    def remaining(self, left: int) -> float | None:
-        """Predicted seconds for ``left`` more iterations (``None`` before any)."""
-        if not self._items:
-            return None
-        items = float(np.mean(self._items[-self.window :]))
-        return self.remaining_items(max(0, left) * items)
+    def observe(self, position: float, work: float, items: float) -> None:
+        """Record the running totals after an iteration (the bar's position, steps and
+        evaluations so far); the clock adds the difference to the previous reading."""
+        now = time.monotonic()
+        if self._last is not None and position > self._last[0]:
+            p, w, i, t = self._last
+            self.add(now - t, work - w, items - i, position - p)
+        self._last = (position, work, items, now)
 
-    def remaining_items(self, left: float) -> float | None:
-        """Predicted seconds for ``left`` more items (evaluations), wherever the
-        iterations fall (``None`` before any iteration)."""
+    def remaining(self, left: float) -> float | None:
+        """Predicted seconds for ``left`` more of the bar's units (``None`` before any
+        iteration)."""
         if not self._work:
             return None
         sec = np.array(self._seconds[-self.window :])
         work = np.array(self._work[-self.window :])
         items = np.array(self._items[-self.window :])
+        per_unit = items.sum() / np.sum(self._span[-self.window :])
         per_work = sec.sum() / work.sum()
         floor = float(np.percentile(work / items, 25))
-        return max(0.0, left) * per_work * floor
+        return max(0.0, left) * per_unit * per_work * floor
 
 
 class TerminalBar:
@@ -113,9 +122,7 @@ class TerminalBar:
         self._bar.total = total
         self._bar.n = done
         if remaining is not None:
-            from tqdm import tqdm
-
-            left = tqdm.format_interval(remaining)
+            left = self._bar.format_interval(remaining)
             self._bar.bar_format = (
                 "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<" + left + ", {rate_fmt}{postfix}]"
             )

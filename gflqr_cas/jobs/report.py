@@ -30,10 +30,9 @@ def _mirror_symmetric(ctrl: Any) -> bool:
     for symmetry in ("odd", "even"):
         try:
             genome = Genome(ctrl.shape, symmetry)
-            back = genome.expand(genome.reduce(ctrl.genes[None, :]))[0]
-        except (ValueError, IndexError):
+        except ValueError:  # odd needs an odd number of bid levels
             continue
-        if np.array_equal(back, ctrl.genes):
+        if genome.holds(ctrl.genes):
             return True
     return False
 

@@ -324,9 +324,7 @@ def _start_controller(path: Path | None, shape: Any, symmetry: str) -> Any:
             f"{k} {theirs[k]} (run: {ours[k]})" for k in ours if theirs[k] != ours[k]
         )
         raise ConfigError(f"--start-from '{path}' has another tree than the run: {differ}")
-    genome = Genome(shape, symmetry)
-    full = np.asarray(ctrl.genes, dtype=np.int64)[None]
-    if not np.array_equal(genome.expand(genome.reduce(full)), full):
+    if not Genome(shape, symmetry).holds(ctrl.genes):
         raise ConfigError(
             f"--start-from '{path}' is not a {symmetry}-symmetric tree, which the run "
             "searches; give --symmetry none (or the symmetry it was trained with)"
@@ -466,19 +464,9 @@ def _ga_progress(
     seconds, simulated steps and evaluations."""
     bar = bars("GA", "gen")
     clock = WorkClock()
-    last: dict[str, float] = {}
 
     def progress(state: Any, settings: Any, steps: int) -> None:
-        now = time.monotonic()
-        if last and state.generation > last["generation"]:
-            clock.add(
-                now - last["time"],
-                steps - last["steps"],
-                (state.evaluations - last["evaluations"]) / (state.generation - last["generation"]),
-            )
-        last.update(
-            time=now, steps=steps, evaluations=state.evaluations, generation=state.generation
-        )
+        clock.observe(state.generation, steps, state.evaluations)
         bar.update(
             state.generation,
             settings.generations,
@@ -668,19 +656,12 @@ def train(request: TrainRequest, *, echo: Echo = print, bars: BarFactory = no_ba
         cma_bar = bars("CMA-ES", "eval")
 
         cma_clock = WorkClock()
-        cma_last: dict[str, float] = {}
 
         def cma_progress(done: int, total: int, best: float, steps: int) -> None:
-            # Priced like the GA's generations: an iteration's evaluations and steps;
-            # a replayed (journalled) iteration simulates nothing and is left out.
-            now = time.monotonic()
-            if cma_last and done > cma_last["done"]:
-                cma_clock.add(
-                    now - cma_last["time"], steps - cma_last["steps"], done - cma_last["done"]
-                )
-            cma_last.update(time=now, steps=steps, done=done)
+            # The bar counts evaluations: each is one unit of its position.
+            cma_clock.observe(done, steps, done)
             cma_bar.update(
-                done, total, remaining=cma_clock.remaining_items(total - done), best=f"{best:.4f}"
+                done, total, remaining=cma_clock.remaining(total - done), best=f"{best:.4f}"
             )
 
         with dask_pool(request.dask_address) as map_fn:
