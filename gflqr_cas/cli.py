@@ -534,11 +534,35 @@ def validate_fmu(fmu_path: str, as_json: bool, master: str | None) -> int:
     help="Also polish on the arm scaled by these factors, k_m1,..,k_l1,.. (e.g. "
     "0.9,0.9,0.9,0.9, the light arm); repeatable. The score stays the nominal one.",
 )
-def polish(controller: str, out_path: str, sweeps: int, seed: int, plants: tuple[str, ...]) -> int:
+@click.option(
+    "--symmetry",
+    type=click.Choice(["none", "odd", "even"]),
+    default="none",
+    show_default=True,
+    help="Move only the genes of this mirror-symmetric space (the default preset "
+    "trains 'odd'), so the tree stays mirror-symmetric and each mirror class runs "
+    "once; 'none' moves every gene.",
+)
+def polish(
+    controller: str,
+    out_path: str,
+    sweeps: int,
+    seed: int,
+    plants: tuple[str, ...],
+    symmetry: str,
+) -> int:
     """Greedy local search on a trained controller's genes (a memetic polish)."""
     from .jobs.polish import polish as job
 
-    r = job(controller, out_path, sweeps=sweeps, seed=seed, plants=plants, bars=_bars())
+    r = job(
+        controller,
+        out_path,
+        sweeps=sweeps,
+        seed=seed,
+        plants=plants,
+        symmetry=symmetry,
+        bars=_bars(),
+    )
     click.echo(f"score = {r.before:.4f} -> {r.after:.4f} after {r.sweeps} sweeps")
     click.echo(f"cases below 1 = {r.cases_below_one}/{r.cases}")
     click.echo(f"controller = {r.path}")

@@ -53,6 +53,13 @@ __all__ = [
 
 #: Genes with at most this many levels are ``cma`` integer variables (a step-size floor).
 INTEGER_LEVELS = 64
+#: What a converged instance does (``GASettings.cma_restart``): "ipop", start again
+#: from the stage's start with a doubled population; "local", start again at its own
+#: best chromosome with step :data:`LOCAL_RESTART_SIGMA` and the same population.
+CMA_RESTARTS = ("ipop", "local")
+#: Step of a local restart, as a fraction of each gene's range: the step of a
+#: specialist refined from a trained tree (docs/design.md, "Local restarts").
+LOCAL_RESTART_SIGMA = 0.05
 
 
 @dataclass
@@ -215,21 +222,44 @@ class _Archive:
         return np.array([g for _, g in rows], dtype=np.int64), np.array([s for s, _ in rows])
 
 
-class _Strategy:
-    """One CMA-ES instance of the race, restarted with a doubled population when it stops."""
+#: ``make(seed_offset, popsize, mean, sigma)``: a new ``cma`` instance (``mean`` None
+#: for the stage's start, ``sigma`` None for its step).
+_Make = Callable[[int, int, "np.ndarray | None", "float | None"], Any]
 
-    def __init__(self, make: Callable[[int, int], Any], index: int, popsize: int) -> None:
+
+class _Strategy:
+    """One CMA-ES instance of the race, restarted when it stops: with a doubled
+    population from the start (``ipop``), or at its best so far (``local``)."""
+
+    def __init__(self, make: _Make, index: int, popsize: int, restart: str = "ipop") -> None:
         self.make = make
         self.index = index
+        self.restart = restart
         self.restarts = 0
         self.best = np.inf
-        self.es = make(index * 100 + 1, popsize)
+        #: The instance's best chromosome so far (over its restarts).
+        self.best_genes: np.ndarray | None = None
+        self.es = make(index * 100 + 1, popsize, None, None)
 
     def ask(self) -> np.ndarray:
         if self.es.stop():
             self.restarts += 1
-            self.es = self.make(self.index * 100 + self.restarts + 1, 2 * int(self.es.popsize))
+            offset = self.index * 100 + self.restarts + 1
+            pop = int(self.es.popsize)
+            if self.restart == "local" and self.best_genes is not None:
+                self.es = self.make(offset, pop, self.best_genes, LOCAL_RESTART_SIGMA)
+            else:
+                self.es = self.make(offset, 2 * pop, None, None)
         return np.array(self.es.ask())
+
+    def tell(self, x: np.ndarray, order: np.ndarray, genes: np.ndarray, scores: np.ndarray) -> None:
+        """Pass the ranking values on to ``cma``; keep the best finite score's genes."""
+        self.es.tell(list(x), order.tolist())
+        ok = np.flatnonzero(np.isfinite(scores))
+        if ok.size:
+            j = ok[int(np.argmin(scores[ok]))]
+            if scores[j] < self.best:
+                self.best, self.best_genes = float(scores[j]), genes[j].copy()
 
 
 def cma_search(
@@ -245,6 +275,7 @@ def cma_search(
     rank: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
     progress: Callable[[int, int, float], None] | None = None,
     start: np.ndarray | None = None,
+    restart: str = "ipop",
 ) -> CMAOutcome:
     """Minimise ``evaluate`` over integer chromosomes with raced, restarted CMA-ES.
 
@@ -283,6 +314,10 @@ def cma_search(
     start : numpy.ndarray of int, optional
         A chromosome to start every instance from (default: the middle of every
         gene's range), e.g. a trained tree that a specialist refines.
+    restart : str
+        A stopped instance starts again from ``start`` with a doubled population
+        (``"ipop"``) or at its own best chromosome with step
+        :data:`LOCAL_RESTART_SIGMA` and the same population (``"local"``).
 
     Returns
     -------
@@ -293,6 +328,8 @@ def cma_search(
 
     if strategies < 1 or strategies & (strategies - 1):
         raise ValueError(f"strategies must be a power of two, got {strategies}")
+    if restart not in CMA_RESTARTS:
+        raise ValueError(f"restart must be one of {', '.join(CMA_RESTARTS)}, got {restart!r}")
     card = np.asarray(cardinality, dtype=np.int64)
     top = (card - 1).astype(float)
     integer = [int(i) for i in np.flatnonzero(card <= INTEGER_LEVELS)]
@@ -303,7 +340,7 @@ def cma_search(
         if mean0.shape != top.shape or np.any(mean0 < 0) or np.any(mean0 > top):
             raise ValueError("start must be a chromosome of this genome (one gene per level)")
 
-    def make(offset: int, pop: int) -> Any:
+    def make(offset: int, pop: int, mean: np.ndarray | None, step: float | None) -> Any:
         opts: dict[str, object] = {
             # Half a level beyond each end, so the end levels are as wide as the rest.
             "bounds": [list(-0.49 + 0 * top), list(top + 0.49)],
@@ -317,7 +354,10 @@ def cma_search(
         }
         if pop:
             opts["popsize"] = pop
-        return cma.CMAEvolutionStrategy(list(mean0), float(sigma), opts)
+        centre = mean0 if mean is None else np.asarray(mean, dtype=float)
+        return cma.CMAEvolutionStrategy(
+            list(centre), float(sigma if step is None else step), opts
+        )
 
     def snap(x: np.ndarray) -> np.ndarray:
         return np.clip(np.rint(x), 0, top).astype(np.int64)
@@ -349,11 +389,12 @@ def cma_search(
             archive,
             done,
             best,
+            restart,
         )
 
 
 def _race(
-    make: Callable[[int, int], Any],
+    make: _Make,
     snap: Callable[[np.ndarray], np.ndarray],
     evaluate: Callable[[np.ndarray], np.ndarray],
     rank: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None,
@@ -364,9 +405,10 @@ def _race(
     archive: _Archive,
     done: int,
     best: float,
+    restart: str = "ipop",
 ) -> CMAOutcome:
     """The successive-halving race of :func:`cma_search` (its arguments, prepared)."""
-    alive = [_Strategy(make, i, popsize) for i in range(strategies)]
+    alive = [_Strategy(make, i, popsize, restart) for i in range(strategies)]
     phases = strategies.bit_length()  # log2(strategies) + 1
     history: list[tuple[int, float]] = []
     while done < evaluations:
@@ -390,10 +432,7 @@ def _race(
         pos = 0
         for st, xi in zip(alive, xs, strict=True):
             sl = slice(pos, pos + len(xi))
-            st.es.tell(list(xi), order[sl].tolist())
-            good = scores[sl][ok[sl]]
-            if good.size:
-                st.best = min(st.best, float(good.min()))
+            st.tell(xi, order[sl], genes[sl], scores[sl])
             pos += len(xi)
         archive.add(genes[ok], scores[ok])
         done += len(genes)
@@ -454,6 +493,7 @@ def seed_islands(
             progress=progress,
             start=state.start_genes if state.start_genes.size else None,
             sigma=float(s.cma_sigma),
+            restart=s.cma_restart,
         )
     finally:
         # Also on Ctrl-C or SIGTERM: the next session replays what was scored.

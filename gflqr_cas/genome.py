@@ -435,6 +435,13 @@ class Genome:
         f = np.atleast_2d(np.asarray(full, dtype=np.int64))
         return bool(np.array_equal(self.expand(self.reduce(f)), f))
 
+    @property
+    def is_bound(self) -> np.ndarray:
+        """Per searched gene, whether it is a bound (bounds step on a fine grid)."""
+        out = np.zeros(self.n_genes, dtype=bool)
+        out[self.source[self.shape.param_slices["bounds"]]] = True
+        return out
+
     def random(self, rng: np.random.Generator) -> np.ndarray:
         """A uniformly random searched chromosome."""
         return rng.integers(0, self.gene_cardinality, dtype=np.int64)

@@ -44,6 +44,7 @@ _LATER_FIELDS = {
     "cma_smooth": False,
     "cma_strategies": 1,
     "cma_sigma": 0.3,
+    "cma_restart": "ipop",
 }
 
 

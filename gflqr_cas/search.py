@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .fuzzy import TreeShape
-from .genome import gene_cardinality, n_genes
+from .genome import n_genes
 from .scenarios import Case
 
 if TYPE_CHECKING:
@@ -132,21 +132,35 @@ def local_search(
     *,
     sweeps: int = 3,
     seed: int = 0,
+    symmetry: str = "none",
     progress: Callable[[int, int, float], None] | None = None,
 ) -> tuple[np.ndarray, float, list[float]]:
-    """Greedy coordinate descent on a full chromosome (the ``polish`` command).
+    """Greedy coordinate descent on a chromosome (the ``polish`` command).
 
-    Each sweep visits every gene in a seeded random order, evaluates all of its
-    alternative values in one batch (every level of a consequent gene, nearby grid
+    Each sweep visits every searched gene in a seeded random order, evaluates all of
+    its alternative values in one batch (every level of a consequent gene, nearby grid
     points of a bound gene) and keeps the best if it lowers the score. Stops early
-    when a sweep improves nothing. Returns the chromosome, its score and the score
-    after each sweep.
+    when a sweep improves nothing. ``evaluate`` scores full chromosomes and ``genes``
+    is one; with ``symmetry`` ``odd`` or ``even`` the search moves only the genes of
+    that mirror-symmetric space (:class:`~gflqr_cas.genome.Genome`), so the result
+    stays in it, and ``genes`` must lie in it (``ValueError`` otherwise). Returns the
+    full chromosome, its score and the score after each sweep.
     """
+    from .genome import Genome
+
+    genome = Genome(shape, symmetry)
+    full = np.array(genes, dtype=np.int64).reshape(1, -1)
+    if full.shape[1] != n_genes(shape):
+        raise ValueError(f"expected {n_genes(shape)} genes, got {full.shape[1]}")
+    if not genome.holds(full):
+        raise ValueError(f"the chromosome is not {symmetry}-symmetric")
+
+    def score_searched(g: np.ndarray) -> np.ndarray:
+        return evaluate(genome.expand(g))
+
     rng = np.random.default_rng(seed)
-    card = gene_cardinality(shape)
-    is_bound = np.arange(n_genes(shape)) >= shape.param_slices["bounds"].start
-    best = np.array(genes, dtype=np.int64).copy()
-    best_score = float(evaluate(best[None, :])[0])
+    best = genome.reduce(full)[0]
+    best_score = float(score_searched(best[None, :])[0])
     history = [best_score]
     n = len(best)
     for sweep in range(sweeps):
@@ -157,12 +171,18 @@ def local_search(
                 progress(sweep * n + done, sweeps * n, s)
 
         best, best_score, _ = coordinate_sweep(
-            evaluate, best, best_score, card, is_bound, rng.permutation(n), report
+            score_searched,
+            best,
+            best_score,
+            genome.gene_cardinality,
+            genome.is_bound,
+            rng.permutation(n),
+            report,
         )
         history.append(best_score)
         if not best_score < before:
             break
-    return best, best_score, history
+    return genome.expand(best)[0], best_score, history
 
 
 def seed_chromosomes(shape: TreeShape, baseline: Baseline, count: int) -> np.ndarray:

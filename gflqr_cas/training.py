@@ -40,6 +40,7 @@ import numpy as np
 from deap import base, creator, tools
 
 from .baseline import Baseline
+from .cmaes import CMA_RESTARTS
 from .dynamics import System
 from .engine import Engine
 from .fitness import Evaluator, Map
@@ -114,6 +115,11 @@ class GASettings:
     # The stage's initial step size, as a fraction of each gene's range; smaller when
     # the run starts from a trained controller (``run_training(start=)``).
     cma_sigma: float = 0.3
+    # What an instance does when it has converged (``cma``'s stop conditions):
+    # "ipop" restarts it from the start with a doubled population; "local" restarts
+    # it at its own best chromosome with step LOCAL_RESTART_SIGMA and the same
+    # population (gflqr_cas.cmaes, docs/design.md "Local restarts").
+    cma_restart: str = "ipop"
 
     def __post_init__(self) -> None:
         check_symmetry(self.symmetry)
@@ -137,6 +143,10 @@ class GASettings:
         sig = self.cma_sigma
         if isinstance(sig, bool) or not isinstance(sig, (int, float)) or not 0 < sig <= 1:
             raise ValueError(f"cma_sigma must be a number in (0, 1], got {sig!r}")
+        if self.cma_restart not in CMA_RESTARTS:
+            raise ValueError(
+                f"cma_restart must be one of {', '.join(CMA_RESTARTS)}, got {self.cma_restart!r}"
+            )
         if not self.local_stall >= 0:
             raise ValueError(f"local_stall must be >= 0, got {self.local_stall!r}")
         if not isinstance(self.mirror_cases, bool):
@@ -240,10 +250,7 @@ class GeneticAlgorithm:
         # Floor of the per-gene mutation rate: about one gene per child.
         self.rate_min = 1.0 / self.n_genes
         self.patience = 25
-        # Bound genes come last in every genome (see Genome): they step on a fine grid.
-        bounds = shape.param_slices["bounds"]
-        self.is_bound = np.zeros(self.n_genes, dtype=bool)
-        self.is_bound[self.genome.source[bounds]] = True
+        self.is_bound = self.genome.is_bound
 
     def evaluate(self, genes: np.ndarray) -> np.ndarray:
         """Scores of searched chromosomes (rows)."""

@@ -405,6 +405,11 @@ PROBES += [
         "unknown tree 'huge'",
     ),
     P(
+        "train-cma-restart-unknown",
+        lambda e: ["train", "--config", e.toml("[train]\ncma_restart = 'bipop'\n"), "--cases", "1"],
+        "cma_restart must be one of ipop, local",
+    ),
+    P(
         "resume-config-not-json",
         lambda e: ["train", "--resume", _run_with("config.json", "{")(e)],
         "config.json",

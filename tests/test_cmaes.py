@@ -393,3 +393,29 @@ def test_a_small_raced_run_is_pinned(tmp_path) -> None:
     assert summary["cma"]["evaluations"] == 304
     assert summary["cma"]["score"] == 1.0873568615674634
     assert summary["score"] == 1.0449697075566968
+
+
+def test_a_local_restart_starts_again_at_the_instance_best() -> None:
+    """``restart="local"``: a converged instance starts again at its best with a small
+    step and the same population, where ``"ipop"`` starts again from the middle with a
+    doubled one; both keep the optimum."""
+    seen: dict[str, list[np.ndarray]] = {"ipop": [], "local": []}
+    found = {}
+    for mode, batches in seen.items():
+
+        def evaluate(g: np.ndarray, batches: list[np.ndarray] = batches) -> np.ndarray:
+            batches.append(_coupled(g))
+            return batches[-1]
+
+        found[mode] = cma_search(evaluate, CARD, evaluations=6000, seed=3, restart=mode)
+        assert found[mode].restarts >= 2 and found[mode].scores[0] == 0.0
+    sizes = {mode: {len(b) for b in batches} for mode, batches in seen.items()}
+    assert sizes["local"] == {17} and sizes["ipop"] >= {17, 34, 68}
+    # After the optimum is found, every local batch stays near it; an ipop restart's
+    # batches come back from the middle of the ranges (score about 500 there).
+    for mode, batches in seen.items():
+        first = next(i for i, b in enumerate(batches) if b.min() == 0.0)
+        worst = max(float(np.median(b)) for b in batches[first:])
+        assert (worst < 20.0) if mode == "local" else (worst > 100.0)
+    with pytest.raises(ValueError, match="restart must be one of"):
+        cma_search(_coupled, CARD, evaluations=10, seed=1, restart="bipop")

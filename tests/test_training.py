@@ -240,6 +240,39 @@ def test_local_search_finds_a_separable_optimum() -> None:
     assert np.array_equal(again, genes)
 
 
+def test_local_search_in_a_mirror_symmetric_space_stays_in_it() -> None:
+    """``symmetry='odd'`` moves only the odd genome's genes: the result is odd-symmetric,
+    each searched consequent gene at its own optimum (the score stays separable in
+    them); a start outside the space is refused."""
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import Genome, random_genes
+    from gflqr_cas.training import local_search
+
+    shape = TreeShape()
+    genome = Genome(shape, "odd")
+    target = random_genes(shape, np.random.default_rng(1))
+    start = genome.expand(genome.random(np.random.default_rng(2)))[0]
+    calls: list[np.ndarray] = []
+
+    def score(genes: np.ndarray) -> np.ndarray:
+        g = np.atleast_2d(genes)
+        calls.append(g)
+        return np.abs(g - target).astype(float).sum(axis=1)
+
+    genes, best, history = local_search(shape, score, start, sweeps=10, symmetry="odd")
+    assert genome.holds(genes) and all(genome.holds(c) for c in calls)
+    assert best == score(genes)[0] and all(b <= a for a, b in itertools.pairwise(history))
+    # No single move of a searched consequent gene lowers the score any more.
+    card, bound = genome.gene_cardinality, genome.is_bound
+    reduced = genome.reduce(genes)[0]
+    for k in np.flatnonzero(~bound):
+        trial = np.repeat(reduced[None], card[k], axis=0)
+        trial[:, k] = np.arange(card[k])
+        assert score(genome.expand(trial)).min() == best
+    with pytest.raises(ValueError, match="not odd-symmetric"):
+        local_search(shape, score, random_genes(shape, np.random.default_rng(3)), symmetry="odd")
+
+
 def test_polish_command_never_makes_a_controller_worse(straight_run, tmp_path, capsys) -> None:
     import json
 
@@ -255,6 +288,45 @@ def test_polish_command_never_makes_a_controller_worse(straight_run, tmp_path, c
     assert after <= before
     data = json.loads(out.read_text())
     assert data["training"]["polish"]["scores"][0] == pytest.approx(before, abs=1e-4)
+
+
+def test_polish_within_the_odd_genome_keeps_the_tree_mirror_symmetric(
+    straight_run, tmp_path, capsys
+) -> None:
+    """``--symmetry odd``: the polished tree is still odd-symmetric, its file score is
+    the nominal all-case score, and a tree outside that space is refused by name
+    before any work."""
+    import json
+
+    from gflqr_cas.artifacts import load_controller
+    from gflqr_cas.baseline import compute_baseline
+    from gflqr_cas.dynamics import build_system
+    from gflqr_cas.genome import Genome
+    from gflqr_cas.scenarios import training_cases
+    from gflqr_cas.training import Evaluator
+
+    src = straight_run / "best_controller.json"
+    ctrl = load_controller(src)
+    genome = Genome(ctrl.shape, "odd")
+    assert genome.holds(ctrl.genes)
+    out = tmp_path / "odd.json"
+    assert main(["polish", str(src), "-o", str(out), "--sweeps", "1", "--symmetry", "odd"]) == 0
+    polished = load_controller(out)
+    assert genome.holds(polished.genes)
+    record = json.loads(out.read_text())["training"]["polish"]
+    assert record["symmetry"] == "odd"
+    cases = training_cases()[: ctrl.training["n_cases"]]
+    system = build_system(ctrl.config)
+    nominal = Evaluator(system, ctrl.shape, cases, compute_baseline(system, cases))
+    assert polished.training["score"] == float(nominal(polished.genes[None, :])[0])
+    assert polished.training["score"] <= float(nominal(ctrl.genes[None, :])[0])
+    capsys.readouterr()
+    other = Path(__file__).parents[1] / "models" / "gflqr_planar2dof_hold_delay1.json"
+    assert not genome.holds(load_controller(other).genes)
+    refused = tmp_path / "refused.json"
+    assert main(["polish", str(other), "-o", str(refused), "--symmetry", "odd"]) != 0
+    err = capsys.readouterr().err
+    assert "gflqr_planar2dof_hold_delay1.json is not odd-symmetric" in err and not refused.exists()
 
 
 def test_polish_on_scaled_arms_scores_them_and_keeps_the_nominal_score(

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..files import check_output_path
+from ..genome import SYMMETRIES, Genome
 from .progress import BarFactory, no_bars
 
 
@@ -34,6 +35,7 @@ def polish(
     sweeps: int = 3,
     seed: int = 0,
     plants: Sequence[str] = (),
+    symmetry: str = "none",
     bars: BarFactory = no_bars,
 ) -> PolishResult:
     """Polish a controller's genes against its training cases; save a new controller.
@@ -44,6 +46,11 @@ def polish(
     theirs, so that the polish repairs what fails on, say, the light arm under a
     one-sample delay. The file's score (and ``PolishResult``'s) stay the nominal
     score; the objective is recorded beside it.
+
+    ``symmetry`` ``odd`` or ``even`` moves only the genes of that mirror-symmetric
+    search space (docs/conventions.md §5), so that a tree trained in it (the default
+    preset's ``odd``) stays mirror-symmetric, and the objective runs one case per
+    mirror class, half the runs; ``none`` (the default) moves every gene.
 
     The new file records where it came from by file name only (``polish.from``): a
     controller file is shipped and shared, and must not carry this machine's paths.
@@ -58,8 +65,16 @@ def polish(
         raise ConfigError(f"--sweeps must be a positive integer, got {sweeps}")
     if seed < 0:
         raise ConfigError(f"--seed must be a non-negative integer, got {seed}")
+    if symmetry not in SYMMETRIES:
+        raise ConfigError(f"--symmetry must be one of {', '.join(SYMMETRIES)}, got '{symmetry}'")
     out = check_output_path(out_path)
     ctrl = load_controller(controller_path)
+    if symmetry != "none" and not Genome(ctrl.shape, symmetry).holds(ctrl.genes):
+        raise ConfigError(
+            f"{Path(controller_path).name} is not {symmetry}-symmetric (trained in "
+            "another search space, or polished gene by gene): polish it with "
+            "--symmetry none, or give a controller of that space"
+        )
     system = build(ctrl.config)
     factors = [_plant(text, system.n) for text in plants]
     n_cases = ctrl.training.get("n_cases")
@@ -68,13 +83,17 @@ def polish(
         cases = cases[:n_cases]
     base = compute_baseline(system, cases)
     nominal = Evaluator(system, ctrl.shape, cases, base)
+    # The objective: the nominal arm and every scaled one, one case per mirror class
+    # when the search stays mirror-symmetric (the ratios of a class agree to rounding).
+    mirror = symmetry != "none"
     evaluator = nominal
-    if factors:
+    if factors or mirror:
         evaluator = Evaluator(
             system,
             ctrl.shape,
             cases,
             None,
+            mirror=mirror,
             conditions=[(nominal.engine, base)] * (1 + len(factors)),
             plants=[np.ones(2 * system.n), *factors],
         )
@@ -86,18 +105,28 @@ def polish(
     t0 = time.monotonic()
     try:
         genes, score, history = local_search(
-            ctrl.shape, evaluator, ctrl.genes, sweeps=sweeps, seed=seed, progress=progress
+            ctrl.shape,
+            evaluator,
+            ctrl.genes,
+            sweeps=sweeps,
+            seed=seed,
+            symmetry=symmetry,
+            progress=progress,
         )
     finally:
         bar.close()
     ratios = nominal.ratios(genes)[0]
-    before = float(nominal(ctrl.genes[None, :])[0]) if factors else float(history[0])
-    after = float(ratios.mean()) if factors else float(score)
+    # The objective's scores are the nominal 88-case score only without scaled arms
+    # and mirror classes; otherwise both ends are rescored on the nominal arm.
+    exact = evaluator is nominal
+    before = float(history[0]) if exact else float(nominal(ctrl.genes[None, :])[0])
+    after = float(score) if exact else float(ratios.mean())
     training: dict[str, Any] = dict(ctrl.training)
     training["polish"] = {
         "from": Path(controller_path).name,
         "sweeps": len(history) - 1,
         "seed": seed,
+        "symmetry": symmetry,
         "scores": history,
         "seconds": round(time.monotonic() - t0, 1),
     }
