@@ -315,6 +315,9 @@ def test_polish_within_the_odd_genome_keeps_the_tree_mirror_symmetric(
     assert genome.holds(polished.genes)
     record = json.loads(out.read_text())["training"]["polish"]
     assert record["symmetry"] == "odd"
+    from gflqr_cas.jobs.report import _polish_sentence
+
+    assert "1 sweeps within the odd-symmetric genes" in _polish_sentence(record)
     cases = training_cases()[: ctrl.training["n_cases"]]
     system = build_system(ctrl.config)
     nominal = Evaluator(system, ctrl.shape, cases, compute_baseline(system, cases))

@@ -49,9 +49,13 @@ def _polish_steps(polish: Any) -> list[str]:
         if plants
         else ""
     )
+    symmetry = polish.get("symmetry")
+    within = (
+        f" within the {symmetry}-symmetric genes" if symmetry in ("odd", "even") else ""
+    )
     scores = polish.get("scores") or []
     moved = f", objective {scores[0]:.4f} -> {scores[-1]:.4f}" if len(scores) > 1 else ""
-    step = f"`gflqr-cas polish`, {polish.get('sweeps', '?')} sweeps{on}{moved}"
+    step = f"`gflqr-cas polish`, {polish.get('sweeps', '?')} sweeps{within}{on}{moved}"
     return [*_polish_steps(polish.get("previous")), step]
 
 
