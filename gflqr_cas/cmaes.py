@@ -58,7 +58,7 @@ INTEGER_LEVELS = 64
 #: best chromosome with step :data:`LOCAL_RESTART_SIGMA` and the same population.
 CMA_RESTARTS = ("ipop", "local")
 #: Step of a local restart, as a fraction of each gene's range: the step of a
-#: specialist refined from a trained tree (docs/design.md, "Local restarts").
+#: specialist refined from a trained tree (docs/design.md, "Training search").
 LOCAL_RESTART_SIGMA = 0.05
 
 

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .fuzzy import TreeShape
-from .genome import n_genes
+from .genome import Genome, n_genes
 from .scenarios import Case
 
 if TYPE_CHECKING:
@@ -146,8 +146,6 @@ def local_search(
     stays in it, and ``genes`` must lie in it (``ValueError`` otherwise). Returns the
     full chromosome, its score and the score after each sweep.
     """
-    from .genome import Genome
-
     genome = Genome(shape, symmetry)
     full = np.array(genes, dtype=np.int64).reshape(1, -1)
     if full.shape[1] != n_genes(shape):

@@ -118,7 +118,7 @@ class GASettings:
     # What an instance does when it has converged (``cma``'s stop conditions):
     # "ipop" restarts it from the start with a doubled population; "local" restarts
     # it at its own best chromosome with step LOCAL_RESTART_SIGMA and the same
-    # population (gflqr_cas.cmaes, docs/design.md "Local restarts").
+    # population (gflqr_cas.cmaes; docs/design.md, "Training search").
     cma_restart: str = "ipop"
 
     def __post_init__(self) -> None:
