@@ -7,8 +7,10 @@ in ``<out>/<preset>-seed<k>``. Per seed it prints the score over the 88 cases, t
 cases below 1, the wall time, the chromosome evaluations, and where the best stopped
 moving: the first generation (and evaluation count) from which the best stayed within
 ``--tol`` of its final value (generation 0 includes the CMA-ES stage), the CMA-ES
-stage's own best, and the 15-minute load average when the seed ended (wall times
-are only comparable at equal load). Then the median over the seeds. The table is also
+stage's own best and the evaluations after which the stage's best stayed within
+``--tol`` of its end (from the run's ``cma_history.csv``: what a shorter stage would
+have kept), and the 15-minute load average when the seed ended (wall times are only
+comparable at equal load). Then the median over the seeds. The table is also
 written to ``<out>/<preset>-seeds.json``. Extra ``train`` options (``--config`` with a
 ``[train]`` table, ``--generations``) pass through.
 """
@@ -26,6 +28,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from gflqr_cas.runfiles import CMA_HISTORY, read_cma_history, stage_plateau
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -64,6 +68,10 @@ def run_seed(preset: str, seed: int, out: Path, extra: list[str], tol: float) ->
         raise SystemExit(f"seed {seed} failed ({proc.returncode}):\n{proc.stderr[-2000:]}")
     summary = json.loads((run_dir / "summary.json").read_text())
     gen, evals = plateau(run_dir / "history.csv", tol)
+    stage_flat = None
+    if (run_dir / CMA_HISTORY).is_file():
+        stage_evals, stage_best, _ = read_cma_history(run_dir / CMA_HISTORY)
+        stage_flat = stage_plateau(stage_evals, stage_best, tol)
     return {
         "seed": seed,
         "score": summary["score"],
@@ -76,6 +84,7 @@ def run_seed(preset: str, seed: int, out: Path, extra: list[str], tol: float) ->
         "generations": summary["generation"],
         "cma_score": summary.get("cma", {}).get("score"),
         "cma_seconds": summary.get("cma", {}).get("seconds"),
+        "cma_plateau_evaluations": stage_flat,
         "load15": round(load, 2),
         "run_dir": str(run_dir),
     }
@@ -93,7 +102,7 @@ def main() -> None:
     rows = []
     print(
         f"{'seed':>4} {'score':>7} {'<1':>6} {'wall s':>7} {'evals':>8} {'plateau gen':>11} "
-        f"{'at evals':>9} {'CMA-ES':>7} {'load':>5}",
+        f"{'at evals':>9} {'CMA-ES':>7} {'flat from':>9} {'load':>5}",
         flush=True,
     )
     for seed in parse_seeds(args.seeds):
@@ -104,6 +113,7 @@ def main() -> None:
             f"{r['wall_seconds']:7.0f} {r['evaluations']:>8} {r['plateau_generation']:>11} "
             f"{r['plateau_evaluations']:>9} "
             + (f"{r['cma_score']:7.4f}" if r["cma_score"] is not None else f"{'-':>7}")
+            + f" {r['cma_plateau_evaluations'] or '-':>9}"
             + f" {r['load15']:5.2f}",
             flush=True,
         )

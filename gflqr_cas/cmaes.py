@@ -72,6 +72,9 @@ class CMAOutcome:
     restarts: int
     #: ``(evaluations, best score)`` after every CMA iteration.
     history: list[tuple[int, float]] = field(default_factory=list)
+    #: ``(evaluations, what happened)``: each restart and each cut of the race, in order
+    #: (the evaluations done when it happened), to read a stage's trajectory by.
+    events: list[tuple[int, str]] = field(default_factory=list)
 
 
 @dataclass
@@ -411,14 +414,23 @@ def _race(
     alive = [_Strategy(make, i, popsize, restart) for i in range(strategies)]
     phases = strategies.bit_length()  # log2(strategies) + 1
     history: list[tuple[int, float]] = []
+    events: list[tuple[int, str]] = []
     while done < evaluations:
         # Successive halving: phase k (log2 of the instances stopped so far) ends at
         # (k + 1) / phases of the budget, and then the worse half stops.
         k = strategies.bit_length() - len(alive).bit_length()
         if len(alive) > 1 and done >= evaluations * (k + 1) // phases:
-            alive = sorted(alive, key=lambda st: (st.best, st.index))[: len(alive) // 2]
+            ranked = sorted(alive, key=lambda st: (st.best, st.index))
+            alive = ranked[: len(alive) // 2]
+            for st in ranked[len(alive) :]:
+                events.append((done, f"instance {st.index} stops (race cut, best {st.best:.6g})"))
             continue
+        before = [st.restarts for st in alive]
         xs = [st.ask() for st in alive]
+        for st, r0, xi in zip(alive, before, xs, strict=True):
+            if st.restarts != r0:
+                what = f"instance {st.index} restarts ({st.restart}, popsize {len(xi)})"
+                events.append((done, what))
         x = np.concatenate(xs)
         genes = snap(x)
         if rank is None:
@@ -443,7 +455,7 @@ def _race(
             progress(min(done, evaluations), evaluations, best)
     genes, scores = archive.best()
     restarts = sum(st.restarts for st in alive)
-    return CMAOutcome(genes, scores, done, restarts, history)
+    return CMAOutcome(genes, scores, done, restarts, history, events)
 
 
 def seed_islands(
@@ -453,7 +465,7 @@ def seed_islands(
     *,
     journal: StageJournal | None = None,
     save_journal: Callable[[StageJournal], None] | None = None,
-) -> None:
+) -> CMAOutcome:
     """Run the CMA-ES stage of ``ga``'s settings and seed its islands with what it found.
 
     The stage's best distinct chromosomes (two per island) are dealt round the islands,
@@ -462,6 +474,7 @@ def seed_islands(
     run killed during the stage goes on exactly as if never stopped: with
     ``save_journal`` every scored batch is recorded (saved about once a minute and when
     the stage ends or is interrupted), and a ``journal`` so saved is replayed first.
+    Returns the stage's outcome (its trajectory: ``history`` and ``events``).
     """
     s = ga.settings
     with_smooth = None
@@ -514,3 +527,4 @@ def seed_islands(
     # Generation 0's row now describes the seeded islands.
     state.history.pop()
     ga.record_history(state)
+    return found

@@ -18,7 +18,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from .baseline import Baseline
-    from .cmaes import StageJournal
+    from .cmaes import CMAOutcome, StageJournal
     from .dynamics import System
     from .fuzzy import TreeShape
     from .training import GASettings, GAState
@@ -30,6 +30,13 @@ HISTORY = "history.csv"
 #: The CMA-ES stage's journal while the stage runs (gflqr_cas.cmaes.StageJournal);
 #: removed once the checkpoint holds the finished stage.
 JOURNAL = "cma_journal.npz"
+#: The finished CMA-ES stage's trajectory: the best so far after every iteration, and
+#: its restarts and race cuts (:func:`write_cma_history`).
+CMA_HISTORY = "cma_history.csv"
+_CMA_HISTORY_COLUMNS = ["evaluations", "best", "event"]
+#: A stage's plateau: from where its best stays within this of its final best (the
+#: seed study's tolerance, benchmarks/train_seeds.py).
+PLATEAU_TOL = 1e-4
 # The history lives in the append-only history.csv, not in the checkpoint, so the
 # checkpoint's size does not grow with the generation number.
 _NOT_CHECKPOINTED = frozenset({"history"})
@@ -119,6 +126,74 @@ def remove_journal(run_dir: Path) -> None:
     path = run_dir / JOURNAL
     if path.is_file() and not path.is_symlink():
         path.unlink()
+
+
+def write_cma_history(outcome: CMAOutcome, run_dir: Path) -> Path:
+    """``cma_history.csv``: one row per CMA-ES iteration (evaluations done, best so far)
+    and one per event (a restart or a race cut, with the best at that moment), atomically.
+
+    The stage is a deterministic function of its settings, so a resumed stage (its
+    journal replayed) writes the same file as one never stopped.
+    """
+    import io
+
+    from .files import atomic_write_text
+
+    rows: list[tuple[int, float, str]] = [(d, b, "") for d, b in outcome.history]
+    for d, text in outcome.events:
+        before = [b for e, b in outcome.history if e <= d]
+        rows.append((d, before[-1] if before else float("inf"), text))
+    # Events sort before the iteration that follows them (same count, "" last).
+    rows.sort(key=lambda r: (r[0], r[2] == ""))
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(_CMA_HISTORY_COLUMNS)
+    for d, b, text in rows:
+        w.writerow([d, f"{b:.10g}", text])
+    return atomic_write_text(run_dir / CMA_HISTORY, buf.getvalue())
+
+
+def read_cma_history(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[tuple[int, str]]]:
+    """A ``cma_history.csv``: evaluations and best per iteration, and the events.
+
+    Raises :class:`~gflqr_cas.errors.ArtifactError` naming the file when it is not one.
+    """
+    from .errors import ArtifactError
+
+    p = Path(path)
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            lines = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ArtifactError(f"cannot read CMA-ES stage history '{p}': {exc}") from exc
+    if not lines or lines[0] != _CMA_HISTORY_COLUMNS:
+        raise ArtifactError(
+            f"'{p}' is not a CMA-ES stage history (its header is not "
+            f"{','.join(_CMA_HISTORY_COLUMNS)})"
+        )
+    evals: list[int] = []
+    best: list[float] = []
+    events: list[tuple[int, str]] = []
+    for k, row in enumerate(lines[1:], start=2):
+        try:
+            if len(row) != 3:
+                raise ValueError(f"{len(row)} fields, expected 3")
+            if row[2]:
+                events.append((int(row[0]), row[2]))
+            else:
+                evals.append(int(row[0]))
+                best.append(float(row[1]))
+        except ValueError as exc:
+            raise ArtifactError(f"'{p}' line {k} is not a stage history row: {exc}") from exc
+    return np.asarray(evals, dtype=np.int64), np.asarray(best, dtype=np.float64), events
+
+
+def stage_plateau(evaluations: np.ndarray, best: np.ndarray, tol: float = PLATEAU_TOL) -> int:
+    """Evaluations done when the stage's best first came within ``tol`` of its final best
+    (the last point at which waiting longer still paid more than ``tol``)."""
+    if best.size == 0:
+        return 0
+    return int(evaluations[int(np.flatnonzero(best <= best[-1] + tol)[0])])
 
 
 def _check_state(

@@ -61,6 +61,7 @@ from .runfiles import (
     remove_journal,
     save_checkpoint,
     save_journal,
+    write_cma_history,
     write_history,
 )
 from .runfiles import dump_json as dump_json
@@ -69,7 +70,7 @@ from .search import coordinate_sweep, local_search
 from .search import seed_chromosomes as seed_chromosomes
 
 if TYPE_CHECKING:
-    from .cmaes import StageJournal
+    from .cmaes import CMAOutcome, StageJournal
 
 __all__ = ["Evaluator", "GASettings", "GAState", "GeneticAlgorithm", "local_search"]
 
@@ -414,11 +415,11 @@ class GeneticAlgorithm:
         *,
         journal: StageJournal | None = None,
         save_journal: Callable[[StageJournal], None] | None = None,
-    ) -> None:
+    ) -> CMAOutcome:
         """Run the CMA-ES stage and seed the islands (:func:`gflqr_cas.cmaes.seed_islands`)."""
         from .cmaes import seed_islands
 
-        seed_islands(self, state, progress, journal=journal, save_journal=save_journal)
+        return seed_islands(self, state, progress, journal=journal, save_journal=save_journal)
 
     @staticmethod
     def update_best(state: GAState) -> None:
@@ -649,7 +650,7 @@ def run_training(
             if on_generation:
                 on_generation(state)
         if settings.cma_evaluations and not state.cma_done:
-            ga.cma_stage(
+            stage = ga.cma_stage(
                 state,
                 None
                 if cma_progress is None
@@ -658,7 +659,8 @@ def run_training(
                 save_journal=lambda j: save_journal(j, run_dir, ckpt_settings),
             )
             # The stage's result replaces generation 0's row and checkpoint; then its
-            # journal has served.
+            # journal has served (its trajectory stays, in cma_history.csv).
+            write_cma_history(stage, run_dir)
             write_history(state, run_dir)
             save_checkpoint(state, run_dir, ckpt_settings)
             remove_journal(run_dir)

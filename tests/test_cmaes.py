@@ -141,6 +141,15 @@ def test_stage_seeds_the_run_and_is_counted(cma_toml, tmp_path) -> None:
     assert float(rows[0]["best"]) <= cma["score"] * (1 + 1e-9)
     assert summary["score"] <= cma["score"] + 1e-12
     assert summary["evaluations"] == int(rows[-1]["evaluations"])
+    # The stage's trajectory stays in the run: it never rises, it ends at the stage's
+    # count and score, and its plateau lies inside it; the figure is drawn.
+    from gflqr_cas.runfiles import read_cma_history
+
+    evals, best, _ = read_cma_history(run / "cma_history.csv")
+    assert np.all(np.diff(evals) > 0) and np.all(np.diff(best) <= 0)
+    assert evals[-1] == cma["evaluations"] and best[-1] == float(f"{cma['score']:.10g}")
+    assert 0 < cma["plateau_evaluations"] <= cma["evaluations"]
+    assert (run / "cma_stage.png").stat().st_size > 10_000
 
 
 def test_interrupted_stage_resumes_to_the_same_run(cma_toml, tmp_path, monkeypatch) -> None:
@@ -180,6 +189,8 @@ def test_interrupted_stage_resumes_to_the_same_run(cma_toml, tmp_path, monkeypat
     monkeypatch.setattr(GeneticAlgorithm, "evaluate", counting)
     assert main(["train", "--resume", str(split)]) == 0
     assert _history(split) == _history(whole)
+    # The replayed stage writes the trajectory of the uninterrupted one.
+    assert (split / "cma_history.csv").read_bytes() == (whole / "cma_history.csv").read_bytes()
     a = load_controller(whole / "best_controller.json")
     b = load_controller(split / "best_controller.json")
     assert np.array_equal(a.genes, b.genes)
@@ -366,6 +377,8 @@ def test_a_run_starts_from_a_trained_controller(cma_toml, tmp_path, monkeypatch)
     monkeypatch.setattr(cmaes, "cma_search", real)
     assert main(["train", "--resume", str(split)]) == 0
     assert _history(split) == _history(whole)
+    # The replayed stage writes the trajectory of the uninterrupted one.
+    assert (split / "cma_history.csv").read_bytes() == (whole / "cma_history.csv").read_bytes()
 
     # Refused by name, before a run directory is made: another tree, a tree the
     # symmetric search cannot hold, and a start on resume.
@@ -419,3 +432,47 @@ def test_a_local_restart_starts_again_at_the_instance_best() -> None:
         assert (worst < 20.0) if mode == "local" else (worst > 100.0)
     with pytest.raises(ValueError, match="restart must be one of"):
         cma_search(_coupled, CARD, evaluations=10, seed=1, restart="bipop")
+
+
+def test_the_stage_records_its_restarts_and_race_cuts(tmp_path) -> None:
+    """``events`` say when an instance restarted (with the population it restarted
+    with) and when the race cut one; ``cma_history.csv`` holds them beside the best
+    per iteration, and reads back to the same trajectory."""
+    from gflqr_cas.errors import ArtifactError
+    from gflqr_cas.runfiles import read_cma_history, stage_plateau, write_cma_history
+
+    sizes: list[tuple[int, int]] = []  # (evaluations before the batch, its size)
+    done = [0]
+
+    def evaluate(g: np.ndarray) -> np.ndarray:
+        sizes.append((done[0], len(g)))
+        done[0] += len(g)
+        return _coupled(g)
+
+    out = cma_search(evaluate, CARD, evaluations=6000, seed=3, strategies=2)
+    cuts = [(d, e) for d, e in out.events if "race cut" in e]
+    restarts = [(d, e) for d, e in out.events if "restarts" in e]
+    # One cut, at the first batch boundary at or past half the budget.
+    assert len(cuts) == 1 and cuts[0][0] == min(d for d, _ in sizes if d >= 3000)
+    assert restarts and out.restarts >= 1
+    # An ipop restart doubles the population (17 for 8 genes), and the batch scored
+    # right after it holds the restarted instance's whole population.
+    batch = dict(sizes)
+    for d, e in restarts:
+        n = int(e.rsplit("popsize ", 1)[1].rstrip(")"))
+        assert n % 17 == 0 and n >= 34 and batch[d] >= n
+    write_cma_history(out, tmp_path)
+    evals, best, events = read_cma_history(tmp_path / "cma_history.csv")
+    assert [(int(e), b) for e, b in zip(evals, best, strict=True)] == [
+        (d, float(f"{b:.10g}")) for d, b in out.history
+    ]
+    assert events == out.events
+    flat = stage_plateau(evals, best, 1e-4)
+    assert best[-1] == 0.0 and flat == int(evals[np.argmax(best <= 1e-4)])
+    bad = tmp_path / "bad.csv"
+    bad.write_text("evaluations,best,event\n12,not-a-number,\n")
+    with pytest.raises(ArtifactError, match="bad.csv' line 2"):
+        read_cma_history(bad)
+    bad.write_text("generation,best\n")
+    with pytest.raises(ArtifactError, match="not a CMA-ES stage history"):
+        read_cma_history(bad)

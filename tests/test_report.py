@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -35,8 +36,9 @@ def run_dir(tmp_path_factory) -> Path:
         "3",
         "--generations",
         "2",
+        # One CMA-ES iteration (18 chromosomes of the odd genome): its stage figure.
         "--cma-evaluations",
-        "0",
+        "16",
         "--out",
         str(run),
     ]
@@ -57,10 +59,14 @@ def test_report_has_headline_figures_and_every_case(run_dir, tmp_path, monkeypat
     assert "against the baseline the run trained with" in md
     table = [line for line in md.splitlines() if line.startswith("| ") and "->" in line]
     assert len(table) == 88
-    for name in ("history.png", "surfaces.png", "comparison.png"):
+    for name in ("history.png", "cma_stage.png", "surfaces.png", "comparison.png"):
         assert (out / name).stat().st_size > 10_000
+    # The stage in words, from the run's cma_history.csv.
+    cma = json.loads((run_dir / "summary.json").read_text())["cma"]
+    assert "## CMA-ES stage" in md
+    assert f"The stage scored {cma['evaluations']:,} chromosomes and ended at" in md
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 3
+    assert html.count("data:image/png;base64,") == 4
     assert "<table>" in html
 
 

@@ -23,6 +23,7 @@ FIGURES = {
     "surfaces": "surfaces.png",
     "comparison": "comparison.png",
     "history": "history.png",
+    "cma": "cma_stage.png",
     "robustness": "robustness.png",
 }
 
@@ -95,8 +96,24 @@ def history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
     ):
         if candidate.is_file():
             return candidate
-    found = sorted(run_dir.glob("*_history.csv"))
+    found = [p for p in sorted(run_dir.glob("*_history.csv")) if not p.name.endswith(CMA_SUFFIX)]
     return found[0] if len(found) == 1 else None
+
+
+#: A shipped controller's CMA-ES stage history beside it: ``<name>_cma_history.csv``.
+CMA_SUFFIX = "_cma_history.csv"
+
+
+def cma_history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
+    """A run's CMA-ES stage history: ``cma_history.csv`` of a run directory, or beside
+    a shipped controller ``<name>.json`` its ``<name>_cma_history.csv``."""
+    for candidate in (
+        run_dir / "cma_history.csv",
+        run_dir / f"{Path(controller_path).stem}{CMA_SUFFIX}",
+    ):
+        if candidate.is_file():
+            return candidate
+    return None
 
 
 def _history_reference(run: Path) -> str:
@@ -172,6 +189,15 @@ def figures(
         result.skipped["history"] = "no --run RUN_DIR given (a training run's history.csv)"
     else:
         result.skipped["history"] = f"no history.csv in '{run}'"
+    stage = cma_history_file(run, controller_path) if run is not None else None
+    if stage is not None and run is not None:
+        result.made["cma"] = plots.plot_cma_stage(
+            stage, out / FIGURES["cma"], reference=_history_reference(run)
+        )
+    elif run is None:
+        result.skipped["cma"] = "no --run RUN_DIR given (a training run's cma_history.csv)"
+    else:
+        result.skipped["cma"] = f"no cma_history.csv in '{run}' (a run without a CMA-ES stage)"
     if study is not None:
         # Reading a study never writes into it; an unfinished one is an error that
         # names the missing chunks and how to finish it (a partial figure would mislead).

@@ -20,7 +20,7 @@ from ..errors import ArtifactError
 from ..files import atomic_write_text
 from ..tables import Column, write_table
 from .common import controller_and_system, input_dir, output_dir
-from .figures import check_study_dir, figures
+from .figures import check_study_dir, cma_history_file, figures
 
 
 def _mirror_symmetric(ctrl: Any) -> bool:
@@ -313,6 +313,25 @@ def _history_reference_note(run_dir: Path, base: Any) -> list[str]:
     ]
 
 
+def _stage_note(path: Path) -> list[str]:
+    """The CMA-ES stage in words: its end, where it stopped paying, its events."""
+    from ..runfiles import PLATEAU_TOL, read_cma_history, stage_plateau
+
+    evals, best, events = read_cma_history(path)
+    if best.size == 0:
+        return []
+    flat = stage_plateau(evals, best, PLATEAU_TOL)
+    lines = [
+        f"The stage scored {int(evals[-1]):,} chromosomes and ended at {best[-1]:.4f} "
+        f"(the training score, before the GA's generations); its best was within "
+        f"{PLATEAU_TOL:g} of that from {flat:,} evaluations on "
+        f"({100.0 * flat / max(int(evals[-1]), 1):.0f} % of the stage)."
+    ]
+    if events:
+        lines[0] += " Its events: " + "; ".join(f"{e} at {d:,}" for d, e in events) + "."
+    return [*lines, ""]
+
+
 #: Units of the per-case columns, shown in the Markdown table's header.
 UNITS = {
     "J_gflqr": "J GF-LQR [s]",
@@ -544,6 +563,7 @@ def report(
     ]
     for name, title in (
         ("history", "Training history"),
+        ("cma", "CMA-ES stage"),
         ("surfaces", "FIS control surfaces"),
         ("comparison", f"Single case {_comparison_title(system)}"),
         ("robustness", "Robustness"),
@@ -552,6 +572,9 @@ def report(
             md += [f"## {title}", "", f"![{title}]({figs[name].name})", ""]
         if name == "history" and name in figs:
             md += _history_reference_note(run, base)
+        if name == "cma" and name in figs:
+            stage = cma_history_file(run, ctrl_path)
+            md += _stage_note(stage) if stage is not None else []
     if rob_text:
         md += ["## Robustness statistics", "", "```", rob_text.rstrip(), "```", ""]
         md += _variance_note(rob)

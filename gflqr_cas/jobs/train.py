@@ -4,7 +4,9 @@ A run directory holds ``config.json`` (every setting), ``checkpoint.npz`` (after
 every generation; arrays and JSON, no pickle), ``baseline.json`` (the run's own
 J_LQR*, reused on resume),
 ``baseline.csv``, ``history.csv``, ``best_controller.json`` (the best tree so far, as
-a controller file), ``best_ratios.csv``, ``history.png`` and ``summary.json``.
+a controller file), ``best_ratios.csv``, ``history.png`` and ``summary.json``; after a
+CMA-ES stage also ``cma_history.csv`` (its best after every iteration, its restarts
+and race cuts) and ``cma_stage.png``.
 
 The steps are small functions over one :class:`TrainRequest`; the run directory
 itself (create, lock, ``config.json``, resume checks, checkpoint) is
@@ -25,6 +27,7 @@ import tomllib
 from ..errors import ConfigError
 from ..files import atomic_write_json
 from ..paper import PAPER_CASES_BELOW_ONE, PAPER_N_CASES, PAPER_SCORE
+from ..runfiles import CMA_HISTORY, PLATEAU_TOL, read_cma_history, stage_plateau
 from ..tables import Column, write_table
 from .baseline import computed_baseline, sim_from_flags, write_baseline_csv
 from .common import FloatSeq, build, check_dask_address, dask_pool, model_config, output_dir
@@ -527,7 +530,8 @@ def _write_results(
     t0: float,
     conditions: list[tuple[int, Any, Any]] | None = None,
 ) -> dict[str, Any]:
-    """``summary.json``, ``best_ratios.csv`` and ``history.png`` of the best tree.
+    """``summary.json``, ``best_ratios.csv``, ``history.png`` (and ``cma_stage.png``
+    after a CMA-ES stage) of the best tree.
 
     ``conditions`` (``(delay, loop, baseline)`` each) of a run for several delays:
     the ratios of every condition, the summary's score their mean, with a line each.
@@ -556,13 +560,22 @@ def _write_results(
         write_table(run.path / "best_ratios.csv", RANGE_RATIO_COLUMNS, rows)
     else:
         write_table(run.path / "best_ratios.csv", RATIO_COLUMNS, rows)
+    stage = run.path / CMA_HISTORY
     try:
-        from ..plots import plot_training_history
+        from ..plots import plot_cma_stage, plot_training_history
 
         plot_training_history(run.path / "history.csv", run.path / "history.png")
+        if stage.is_file():
+            plot_cma_stage(stage, run.path / "cma_stage.png")
     except ImportError:
         pass
     summary = summarise(outcome.state, ratios, time.monotonic() - t0, settings)
+    if "cma" in summary and stage.is_file():
+        evals, best, events = read_cma_history(stage)
+        # Where waiting stopped paying: the budget a stage of this seed needed.
+        summary["cma"]["plateau_evaluations"] = stage_plateau(evals, best, PLATEAU_TOL)
+        summary["cma"]["plateau_tol"] = PLATEAU_TOL
+        summary["cma"]["events"] = [{"evaluations": d, "event": e} for d, e in events]
     if delays:
         summary["conditions"] = [
             {

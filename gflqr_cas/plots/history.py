@@ -195,3 +195,93 @@ def plot_training_history(
     )
     fig.tight_layout()
     return common.save(fig, path)
+
+
+def plot_cma_stage(
+    history: str | Path,
+    path: str | Path,
+    reference: str = "the baseline the run trained with",
+) -> Path:
+    """The CMA-ES stage of a training run: its best score against evaluations spent.
+
+    Parameters
+    ----------
+    history : str or pathlib.Path
+        ``cma_history.csv`` of a run (:func:`gflqr_cas.runfiles.write_cma_history`).
+    path : str or pathlib.Path
+        Output image.
+    reference : str
+        The baseline ``J_LQR*`` the scores are ratios to, in words.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Notes
+    -----
+    Two panels share the evaluation axis: (a) the best so far, with the final best and
+    the plateau (:data:`gflqr_cas.runfiles.PLATEAU_TOL`) marked; (b) the best minus
+    the final best on a log axis (gaps below :data:`GAP_FLOOR` drawn at it), where
+    the last improvements, invisible in (a), show. Dashed lines are the stage's events:
+    an instance's restart, a cut of the race.
+    """
+    from ..runfiles import PLATEAU_TOL, read_cma_history, stage_plateau
+
+    evals, best, events = read_cma_history(history)
+    if best.size == 0:
+        raise ValueError(f"CMA-ES stage history '{history}' has no iteration")
+    flat = stage_plateau(evals, best, PLATEAU_TOL)
+    fig, (ax, bx) = plt.subplots(
+        2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3.0, 1.6]}
+    )
+    ax.plot(evals, best, color="tab:blue", lw=1.4, label=f"best so far (last {best[-1]:.4g})")
+    ax.axhline(1.0, color="tab:red", lw=1.2, ls="-.", label="optimal static LQR (1.0)")
+    ax.axhline(
+        PAPER_SCORE, color="tab:green", lw=1.2, ls=":", label=f"paper GF-LQR ({PAPER_SCORE})"
+    )
+    ax.axvline(
+        flat, color="0.3", lw=1.0, ls=":", label=f"within {PLATEAU_TOL:g} of the end from {flat:,}"
+    )
+    # The first iterations' bests are far above the rest: cut the axis above the best
+    # after 2 % of the stage, so the end is legible.
+    k = int(np.searchsorted(evals, 0.02 * float(evals[-1])))
+    top = 1.03 * max(1.05, float(best[min(k, best.size - 1)]))
+    lo = min(float(best.min()), PAPER_SCORE)
+    if best.max() > top:
+        ax.set_ylim(lo - 0.03 * (top - lo), top)
+    ax.set_ylabel(r"best score $\overline{J/J^{LQR*}}$ [-]")
+    ax.set_title("(a) the stage's best chromosome", fontsize=10, loc="left")
+    gap = np.maximum(best - best[-1], GAP_FLOOR)
+    bx.plot(evals, gap, color="tab:blue", lw=1.0)
+    bx.set_yscale("log")
+    bx.set_ylabel("best − final\nbest [-]")
+    bx.set_title(
+        f"(b) how far from its end the stage is (gaps below {GAP_FLOOR:g} drawn at it)",
+        fontsize=10,
+        loc="left",
+    )
+    for d, text in events:
+        for x in (ax, bx):
+            x.axvline(d, color="tab:orange", lw=0.9, ls="--")
+        ax.annotate(
+            text,
+            (d, 1.0),
+            xycoords=("data", "axes fraction"),
+            rotation=90,
+            va="top",
+            ha="right",
+            fontsize=7,
+            color="tab:orange",
+        )
+    ax.legend(loc="center right", fontsize=8)
+    for x in (ax, bx):
+        x.grid(alpha=0.3, which="both")
+    bx.set_xlabel("chromosomes evaluated")
+    fig.suptitle(
+        "GF-LQR training, CMA-ES stage: score = mean over cases of $J / J^{LQR*}$ "
+        f"(lower is better)\n$J^{{LQR*}}$: {reference}",
+        fontsize=11,
+    )
+    fig.tight_layout()
+    return common.save(fig, path)
