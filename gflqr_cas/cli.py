@@ -21,10 +21,9 @@ from .jobs.presets import DEFAULT_PRESET, PRESETS, describe
 
 def _floats(text: str, n: int, what: str) -> list[float]:
     """``n`` comma-separated finite numbers, or a usage error naming ``what``."""
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
+    from .config import comma_floats
+
+    values = comma_floats(text) or []
     if len(values) != n:
         raise click.BadParameter(f"{what} must be {n} comma-separated numbers, got '{text}'")
     for i, v in enumerate(values):

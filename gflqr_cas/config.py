@@ -169,6 +169,18 @@ MAX_TOL = 1.0
 LOG10_LIMIT = 12.0
 
 
+def comma_floats(text: str) -> list[float] | None:
+    """Comma-separated numbers (``"0.95,1,1.05"``), or ``None`` when one is not a number.
+
+    The one parser of the command line's number lists (``--tau-max``, ``--plant``, ...);
+    each caller checks the count and range its option needs and names the option.
+    """
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        return None
+
+
 def _number(where: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{where} must be a number, got {value!r}")

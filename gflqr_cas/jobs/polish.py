@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import comma_floats
 from ..errors import ConfigError
 from ..files import check_output_path
 from ..genome import SYMMETRIES, Genome
@@ -150,10 +151,7 @@ def polish(
 
 def _plant(text: str, n: int) -> np.ndarray:
     """``--plant``'s ``2 n`` positive plant factors, or an error naming the option."""
-    try:
-        k = np.array([float(v) for v in text.split(",")])
-    except ValueError:
-        k = np.zeros(0)
+    k = np.array(comma_floats(text) or [], dtype=float)
     if k.shape != (2 * n,) or not np.all(np.isfinite(k) & (k > 0)):
         raise ConfigError(
             f"--plant takes {2 * n} positive factors k_m1..k_m{n},k_l1..k_l{n} for this "
