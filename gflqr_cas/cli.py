@@ -350,14 +350,16 @@ def explain(
     "--run",
     "run_dir",
     type=click.Path(),
-    help="Training run directory (its history.csv), or models/ for the shipped history.",
+    help="Training run directory (its history.csv and cma_history.csv), or models/ for "
+    "the shipped history.",
 )
 @click.option("--robustness", "rob_dir", type=click.Path(), help="Robustness study directory.")
 def plot(controller: str, out_dir: str, run_dir: str | None, rob_dir: str | None) -> int:
     """Draw the figures (docs/conventions.md §8) and say which were skipped and why.
 
-    Surfaces and the single-case comparison always; the training history with --run;
-    the robustness figure with --robustness.
+    Surfaces and the single-case comparison always; the training history (and the
+    CMA-ES stage, for a run that had one) with --run; the robustness figure with
+    --robustness.
     """
     from .jobs.figures import figures
 
