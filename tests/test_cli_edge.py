@@ -202,6 +202,8 @@ def test_plot_says_what_it_drew_and_the_shipped_history(tmp_path, capsys) -> Non
     text = capsys.readouterr().out
     assert f"history = {out / 'history.png'}" in text
     assert (out / "history.png").stat().st_size > 10_000
+    # The paper's controller was trained without a CMA-ES stage: the figure says why not.
+    assert f"cma: not drawn, no cma_history.csv in '{MODELS}'" in text
 
 
 def test_baseline_cache_hit_shows_no_stuck_bar(capsys) -> None:

@@ -180,24 +180,18 @@ def figures(
         full=(cmp.gflqr_full, cmp.lqr_full),
         tol=system.cfg.sim.tol,
     )
-    history = history_file(run, controller_path) if run is not None else None
-    if history is not None and run is not None:
-        result.made["history"] = plots.plot_training_history(
-            history, out / FIGURES["history"], reference=_history_reference(run)
-        )
-    elif run is None:
-        result.skipped["history"] = "no --run RUN_DIR given (a training run's history.csv)"
-    else:
-        result.skipped["history"] = f"no history.csv in '{run}'"
-    stage = cma_history_file(run, controller_path) if run is not None else None
-    if stage is not None and run is not None:
-        result.made["cma"] = plots.plot_cma_stage(
-            stage, out / FIGURES["cma"], reference=_history_reference(run)
-        )
-    elif run is None:
-        result.skipped["cma"] = "no --run RUN_DIR given (a training run's cma_history.csv)"
-    else:
-        result.skipped["cma"] = f"no cma_history.csv in '{run}' (a run without a CMA-ES stage)"
+    # The run's figures: its history, and its CMA-ES stage when it had one.
+    for name, find, draw, missing in (
+        ("history", history_file, plots.plot_training_history, "history.csv"),
+        ("cma", cma_history_file, plots.plot_cma_stage, "cma_history.csv"),
+    ):
+        source = find(run, controller_path) if run is not None else None
+        if source is not None and run is not None:
+            result.made[name] = draw(source, out / FIGURES[name], reference=_history_reference(run))
+        elif run is None:
+            result.skipped[name] = f"no --run RUN_DIR given (a training run's {missing})"
+        else:
+            result.skipped[name] = f"no {missing} in '{run}'"
     if study is not None:
         # Reading a study never writes into it; an unfinished one is an error that
         # names the missing chunks and how to finish it (a partial figure would mislead).
