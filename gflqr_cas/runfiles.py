@@ -146,7 +146,8 @@ def write_cma_history(outcome: CMAOutcome, run_dir: Path) -> Path:
     # Events sort before the iteration that follows them (same count, "" last).
     rows.sort(key=lambda r: (r[0], r[2] == ""))
     buf = io.StringIO()
-    w = csv.writer(buf)
+    # Plain newlines (csv's default is \r\n), so the file reads well in any tool.
+    w = csv.writer(buf, lineterminator="\n")
     w.writerow(_CMA_HISTORY_COLUMNS)
     for d, b, text in rows:
         w.writerow([d, f"{b:.10g}", text])
