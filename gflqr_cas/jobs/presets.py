@@ -28,6 +28,10 @@ PRESETS: dict[str, dict[str, int | str | bool]] = {
         "local_every": 5,
         "cma_evaluations": 400000,
         "cma_strategies": 2,
+        # A converged instance restarts at its own best (step 0.05), not from the
+        # start with a doubled population: on seeds 0-4 it never lost (0, -0.0018,
+        # -0.0009, 0, 0) and the median went from 0.8628 to 0.8623 (session 9).
+        "cma_restart": "local",
     },
     # The embedded quick run: 12 to 13 CPU-minutes of GA on 2 cores (the
     # baseline for the paper's arm ships with the package), and below 1 (better than
