@@ -471,7 +471,7 @@ def test_the_stage_records_its_restarts_and_race_cuts(tmp_path) -> None:
     assert best[-1] == 0.0 and flat == int(evals[np.argmax(best <= 1e-4)])
     bad = tmp_path / "bad.csv"
     bad.write_text("evaluations,best,event\n12,not-a-number,\n")
-    with pytest.raises(ArtifactError, match="bad.csv' line 2"):
+    with pytest.raises(ArtifactError, match=r"bad\.csv' line 2"):
         read_cma_history(bad)
     bad.write_text("generation,best\n")
     with pytest.raises(ArtifactError, match="not a CMA-ES stage history"):
