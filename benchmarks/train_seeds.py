@@ -49,8 +49,10 @@ def plateau(history: Path, tol: float) -> tuple[int, int]:
     with history.open() as fh:
         rows = list(csv.DictReader(fh))
     best = np.array([float(r["best"]) for r in rows])
-    i = int(np.flatnonzero(best <= best[-1] + tol)[0])
-    return int(rows[i]["generation"]), int(rows[i]["evaluations"])
+    evals = np.array([int(r["evaluations"]) for r in rows])
+    # The same rule as the stage's plateau (evaluations grow with the generation).
+    at = stage_plateau(evals, best, tol)
+    return int(rows[int(np.searchsorted(evals, at))]["generation"]), at
 
 
 def run_seed(preset: str, seed: int, out: Path, extra: list[str], tol: float) -> dict[str, Any]:

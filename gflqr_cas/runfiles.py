@@ -190,8 +190,9 @@ def read_cma_history(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[tup
 
 
 def stage_plateau(evaluations: np.ndarray, best: np.ndarray, tol: float = PLATEAU_TOL) -> int:
-    """Evaluations done when the stage's best first came within ``tol`` of its final best
-    (the last point at which waiting longer still paid more than ``tol``)."""
+    """Evaluations done when a best-so-far trajectory (a CMA-ES stage's, or a run's
+    history) first came within ``tol`` of its final best: the last point at which
+    waiting longer still paid more than ``tol``. ``evaluations`` must increase."""
     if best.size == 0:
         return 0
     return int(evaluations[int(np.flatnonzero(best <= best[-1] + tol)[0])])
