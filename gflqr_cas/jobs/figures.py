@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import ArtifactError
 from ..paper import COMPARISON_CASE
+from ..runfiles import CMA_HISTORY
 from .common import controller_and_system, input_dir, output_dir
 
 #: Figure names in the order they are made, and their files.
@@ -87,6 +88,10 @@ def comparison_runs(system: Any, ctrl: Any, base: Any, cases: list[Any]) -> Comp
     return Comparison(case, runs[0], runs[1], runs[2], runs[3])
 
 
+#: A shipped controller's CMA-ES stage history beside it: ``<name>_cma_history.csv``.
+CMA_SUFFIX = "_cma_history.csv"
+
+
 def history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
     """A run's training history: ``history.csv`` of a run directory, or beside a
     shipped controller ``<name>.json`` its ``<name>_history.csv`` (as in ``models/``)."""
@@ -100,15 +105,11 @@ def history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
     return found[0] if len(found) == 1 else None
 
 
-#: A shipped controller's CMA-ES stage history beside it: ``<name>_cma_history.csv``.
-CMA_SUFFIX = "_cma_history.csv"
-
-
 def cma_history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
     """A run's CMA-ES stage history: ``cma_history.csv`` of a run directory, or beside
     a shipped controller ``<name>.json`` its ``<name>_cma_history.csv``."""
     for candidate in (
-        run_dir / "cma_history.csv",
+        run_dir / CMA_HISTORY,
         run_dir / f"{Path(controller_path).stem}{CMA_SUFFIX}",
     ):
         if candidate.is_file():
