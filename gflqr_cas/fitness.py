@@ -15,7 +15,7 @@ from .baseline import Baseline
 from .dynamics import System
 from .engine import Engine
 from .fuzzy import TreeShape
-from .genome import decode
+from .genome import decode_vectors
 from .loop import BatchResult, ClosedLoop
 from .scenarios import Case, case_arrays
 from .search import mirror_classes, representatives
@@ -108,7 +108,7 @@ class Evaluator:
         """Per condition: the engine's results (chromosome-major), the case columns
         and the chromosome count."""
         g = np.atleast_2d(genes)
-        vecs = np.array([decode(self.shape, row).to_vector() for row in g])
+        vecs = decode_vectors(self.shape, g)
         n_ind = len(g)
         out = []
         for (engine, _ref, rep, column), plant in zip(self.conditions, self.plants, strict=True):

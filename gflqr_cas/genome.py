@@ -70,6 +70,7 @@ __all__ = [
     "bound_values",
     "check_symmetry",
     "decode",
+    "decode_vectors",
     "encode",
     "gene_cardinality",
     "level_values",
@@ -175,12 +176,14 @@ def _fmt_value(v: object) -> str:
     return repr(v)
 
 
-def _check_genes(shape: TreeShape, genes: ArrayLike) -> IntArray:
+def _check_genes(shape: TreeShape, genes: ArrayLike, *, rows: bool = False) -> IntArray:
+    """``genes`` as int64 (one chromosome, or with ``rows`` a batch of them as rows)."""
     g = np.asarray(genes)
-    if g.ndim != 1:
-        raise ValueError(f"genes must be a 1-D sequence, got an array of shape {g.shape}")
-    if g.shape[0] != n_genes(shape):
-        raise ValueError(f"expected {n_genes(shape)} genes for this TreeShape, got {g.shape[0]}")
+    if g.ndim != (2 if rows else 1):
+        what = "a 2-D array (one chromosome per row)" if rows else "a 1-D sequence"
+        raise ValueError(f"genes must be {what}, got an array of shape {g.shape}")
+    if g.shape[-1] != n_genes(shape):
+        raise ValueError(f"expected {n_genes(shape)} genes for this TreeShape, got {g.shape[-1]}")
     if g.dtype.kind not in "iuf":
         raise ValueError(f"genes must be integers, got dtype {g.dtype}")
     card = gene_cardinality(shape)
@@ -193,10 +196,13 @@ def _check_genes(shape: TreeShape, genes: ArrayLike) -> IntArray:
         out_of_range = ~not_int & ((gf < 0) | (gf >= card))
     bad = not_int | out_of_range
     if bad.any():
-        k = int(np.argmax(bad))
-        what = "is not an integer" if not_int[k] else "is out of range"
+        # The first bad gene (of the first bad row): flat argmax is row-major.
+        at = np.unravel_index(int(np.argmax(bad)), bad.shape)
+        k = int(at[-1])
+        where = f"chromosome {int(at[0])}: " if rows else ""
+        what = "is not an integer" if not_int[at] else "is out of range"
         raise ValueError(
-            f"gene {k} ({_gene_name(shape, k)}) = {_fmt_value(g[k].item())} {what}; "
+            f"{where}gene {k} ({_gene_name(shape, k)}) = {_fmt_value(g[at].item())} {what}; "
             f"allowed integers 0..{card[k] - 1}"
         )
     return gf.astype(np.int64)
@@ -233,6 +239,29 @@ def decode(shape: TreeShape, genes: ArrayLike) -> TreeParams:
     # valid, so crossover and mutation never produce a dead individual.
     bounds = np.sort(bound_values(shape)[g[sl["bounds"]]].reshape(shape.n_q, 2), axis=1)
     return TreeParams(bid_consequents=bid, q_consequents=q, log10_bounds=bounds)
+
+
+def decode_vectors(shape: TreeShape, genes: ArrayLike) -> FloatArray:
+    """The engine's parameter vectors of a batch of chromosomes, one per row.
+
+    Row ``i`` is ``decode(shape, genes[i]).to_vector()``, value for value, without a
+    :class:`TreeParams` per row: the training loop decodes every chromosome it scores
+    (about 420,000 in a default run), and the per-row path cost about 0.2 ms each,
+    time in which the engine's threads wait.
+
+    Raises
+    ------
+    ValueError
+        As :func:`decode`, the message naming the chromosome (row) and the gene.
+    """
+    g = _check_genes(shape, genes, rows=True)
+    sl = shape.param_slices
+    bid = bid_level_values(shape)[g[:, sl["bid"]]]
+    q = q_level_values(shape)[g[:, sl["q"]]]
+    # Each (lo, hi) pair sorted, as decode does.
+    pairs = bound_values(shape)[g[:, sl["bounds"]]].reshape(len(g), shape.n_q, 2)
+    bounds = np.sort(pairs, axis=2).reshape(len(g), 2 * shape.n_q)
+    return np.concatenate([bid, q, bounds], axis=1)
 
 
 def _grid_index(values: FloatArray, grid: FloatArray, name: str, grid_desc: str) -> IntArray:

@@ -12,7 +12,15 @@ from helpers import fixed_genes
 from gflqr_cas import genome
 from gflqr_cas.cli import main
 from gflqr_cas.fuzzy import TreeParams, TreeShape, tree_outputs_numpy
-from gflqr_cas.genome import Genome, decode, encode, gene_cardinality, n_genes, random_genes
+from gflqr_cas.genome import (
+    Genome,
+    decode,
+    decode_vectors,
+    encode,
+    gene_cardinality,
+    n_genes,
+    random_genes,
+)
 from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.scenarios import case_arrays, training_cases
 
@@ -107,6 +115,48 @@ def test_bad_chromosome_shape_refused() -> None:
         decode(SHAPE, ["a"] * 222)
     with pytest.raises(ValueError, match="integers"):
         decode(SHAPE, np.ones(222, dtype=bool))
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [
+        SHAPE,
+        TreeShape(bid_mfs=5, q_mfs=3),
+        TreeShape(bid_levels=21, bound_grid=801),
+        TreeShape(n_joints=3),
+    ],
+    ids=["paper", "5x3 mfs", "fine grids", "3 joints"],
+)
+def test_batch_decode_is_the_per_row_decode_bit_for_bit(shape: TreeShape) -> None:
+    # The Evaluator decodes batches; each row must be exactly the vector decode gives,
+    # or the vectorised path would change every training score.
+    rng = np.random.default_rng(5)
+    g = np.array([random_genes(shape, rng) for _ in range(40)])
+    # Reversed bound pairs too (decode sorts them), and a float-typed batch.
+    sl = shape.param_slices["bounds"]
+    g[0, sl] = np.arange(sl.stop - sl.start)[::-1] % shape.bound_grid
+    ref = np.array([decode(shape, row).to_vector() for row in g])
+    for batch in (g, g.astype(float)):
+        got = decode_vectors(shape, batch)
+        assert got.dtype == np.float64 and got.shape == ref.shape
+        assert got.tobytes() == ref.tobytes()
+    assert decode_vectors(shape, g[:0]).shape == (0, n_genes(shape))
+
+
+def test_batch_decode_names_the_bad_row_and_gene() -> None:
+    g = np.tile(fixed_genes(SHAPE), (4, 1)).astype(float)
+    g[2, 18] = 7
+    with pytest.raises(
+        ValueError, match=r"chromosome 2: gene 18 \(q1 consequent, rule 0\) = 7 is out of range"
+    ):
+        decode_vectors(SHAPE, g)
+    g[1, 5] = 0.5
+    with pytest.raises(ValueError, match=r"chromosome 1: gene 5 .* = 0\.5 is not an integer"):
+        decode_vectors(SHAPE, g)
+    with pytest.raises(ValueError, match=r"2-D array"):
+        decode_vectors(SHAPE, fixed_genes(SHAPE))
+    with pytest.raises(ValueError, match=r"expected 222 genes.*got 221"):
+        decode_vectors(SHAPE, g[:, :-1])
 
 
 def test_encode_refuses_off_grid_and_bad_params() -> None:
