@@ -1,0 +1,104 @@
+"""One training batch scored two ways: the scoring path of before session 10 and now.
+
+Run by hand (not in CI): ``python benchmarks/batch.py [--candidates 18] [--repeats 15]``.
+
+The default run scores about 420,000 chromosomes in batches of 18 to 36 (one CMA-ES
+iteration each), on the 40 mirror-class cases. This times one such batch, candidates
+drawn around the shipped default controller as a converging CMA-ES draws them (a few
+genes moved by a level or two, some bounds moved further), through
+
+(a) the path of before: one ``decode(...).to_vector()`` per chromosome, and the runs cut
+    into contiguous pieces (chromosome by chromosome) over the engine's threads;
+(b) the path of now (``Evaluator``): ``genome.decode_vectors`` for the whole batch (the
+    same pieces).
+
+It checks that both give the same costs bit for bit and prints the median wall time
+of each and their ratio, measured in the same run, alternating (a) and (b).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import statistics
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from gflqr_cas.artifacts import load_controller
+from gflqr_cas.baseline import compute_baseline
+from gflqr_cas.dynamics import build_system
+from gflqr_cas.engine import concat
+from gflqr_cas.fitness import PIECES_PER_THREAD, Evaluator
+from gflqr_cas.genome import Genome, decode
+from gflqr_cas.scenarios import training_cases
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--candidates", type=int, default=18, help="chromosomes per batch (18)")
+    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--controller", default="models/gflqr_planar2dof_default.json")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    system = build_system()
+    cases = training_cases()
+    ctrl = load_controller(args.controller, system)
+    shape = ctrl.shape
+    ev = Evaluator(system, shape, cases, compute_baseline(system, cases), mirror=True)
+    genome = Genome(shape, "odd")
+    centre = genome.reduce(np.asarray(ctrl.genes, dtype=np.int64))[0]
+    card = genome.gene_cardinality
+    rng = np.random.default_rng(args.seed)
+    batch = np.repeat(centre[None], args.candidates, axis=0)
+    for row in batch:
+        moved = rng.choice(len(card), size=8, replace=False)
+        row[moved] = np.clip(row[moved] + rng.integers(-2, 3, size=8), 0, card[moved] - 1)
+    full = genome.expand(batch)
+    eng, rep = ev.engine, ev.rep
+    n_cases = len(rep)
+    x0 = np.tile(ev.x0[rep], (len(full), 1))
+    xs = np.tile(ev.xs[rep], (len(full), 1))
+    plant = np.ones(eng.nplant)
+
+    def before() -> np.ndarray:
+        vecs = np.array([decode(shape, row).to_vector() for row in full])
+        ctrl_rows = np.repeat(vecs, n_cases, axis=0)
+        n = len(x0)
+        t = eng.threads
+        pieces = t * PIECES_PER_THREAD
+        chunk = -(-n // pieces)
+        bounds = [*range(0, n, chunk), n]
+        parts = [
+            (x0[a:b], xs[a:b], ctrl_rows[a:b], np.tile(plant, (b - a, 1)))
+            for a, b in itertools.pairwise(bounds)
+        ]
+        with ThreadPoolExecutor(max_workers=t) as pool:
+            return concat(pool.map(lambda p: eng.run_chunk(*p), parts)).cost
+
+    def now() -> np.ndarray:
+        return ev(full)
+
+    # Scored as the Evaluator scores: each case its class's ratio, the mean over cases.
+    ref_scores = (before().reshape(len(full), n_cases)[:, ev.column] / ev.ref).mean(axis=1)
+    scores = now()
+    same = ref_scores.tobytes() == scores.tobytes()
+    print(
+        f"{len(full)} chromosomes x {n_cases} cases, {eng.threads} engine threads, "
+        f"{os.cpu_count()} cores; scores identical bit for bit: {same} "
+        f"(best {scores.min():.4f}, worst {scores.max():.4f})"
+    )
+    t_before, t_now = [], []
+    for _ in range(args.repeats):
+        for fn, out in ((before, t_before), (now, t_now)):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+    b, n = statistics.median(t_before), statistics.median(t_now)
+    print(f"before: {b * 1e3:.1f} ms   now: {n * 1e3:.1f} ms   before/now: {b / n:.2f}")
+
+
+if __name__ == "__main__":
+    main()
