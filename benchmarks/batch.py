@@ -13,7 +13,8 @@ genes moved by a level or two, some bounds moved further), through
     same pieces).
 
 It checks that both give the same costs bit for bit and prints the median wall time
-of each and their ratio, measured in the same run, alternating (a) and (b).
+of each and their ratio, measured in the same run, alternating (a) and (b), and the
+decode alone both ways (the part that changed).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from gflqr_cas.baseline import compute_baseline
 from gflqr_cas.dynamics import build_system
 from gflqr_cas.engine import concat
 from gflqr_cas.fitness import PIECES_PER_THREAD, Evaluator
-from gflqr_cas.genome import Genome, decode
+from gflqr_cas.genome import Genome, decode, decode_vectors
 from gflqr_cas.scenarios import training_cases
 
 
@@ -97,7 +98,17 @@ def main() -> None:
             fn()
             out.append(time.perf_counter() - t0)
     b, n = statistics.median(t_before), statistics.median(t_now)
-    print(f"before: {b * 1e3:.1f} ms   now: {n * 1e3:.1f} ms   before/now: {b / n:.2f}")
+    print(f"batch   before: {b * 1e3:.1f} ms   now: {n * 1e3:.1f} ms   before/now: {b / n:.2f}")
+    d_before, d_now = [], []
+    for _ in range(args.repeats * 10):
+        t0 = time.perf_counter()
+        np.array([decode(shape, row).to_vector() for row in full])
+        t1 = time.perf_counter()
+        decode_vectors(shape, full)
+        d_before.append(t1 - t0)
+        d_now.append(time.perf_counter() - t1)
+    b, n = statistics.median(d_before), statistics.median(d_now)
+    print(f"decode  before: {b * 1e3:.2f} ms  now: {n * 1e3:.3f} ms  before/now: {b / n:.0f}")
 
 
 if __name__ == "__main__":
