@@ -7,14 +7,15 @@ iteration each), on the 40 mirror-class cases. This times one such batch, candid
 drawn around the shipped default controller as a converging CMA-ES draws them (a few
 genes moved by a level or two, some bounds moved further), through
 
-(a) the path of before: one ``decode(...).to_vector()`` per chromosome, and the runs cut
-    into contiguous pieces (chromosome by chromosome) over the engine's threads;
+(a) the path of before: one ``decode(...).to_vector()`` per chromosome, the runs cut
+    into contiguous pieces (chromosome by chromosome) over the engine's threads, and
+    the engine built with the portable flags (``GFLQR_CAS_NATIVE=0``);
 (b) the path of now (``Evaluator``): ``genome.decode_vectors`` for the whole batch (the
-    same pieces).
+    same pieces), on the engine built for this processor (``engine.NATIVE_FLAGS``).
 
 It checks that both give the same costs bit for bit and prints the median wall time
 of each and their ratio, measured in the same run, alternating (a) and (b), and the
-decode alone both ways (the part that changed).
+decode alone both ways and the engine alone both ways (the parts that changed).
 """
 
 from __future__ import annotations
@@ -31,9 +32,10 @@ import numpy as np
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
 from gflqr_cas.dynamics import build_system
-from gflqr_cas.engine import concat
+from gflqr_cas.engine import Engine, concat
 from gflqr_cas.fitness import PIECES_PER_THREAD, Evaluator
 from gflqr_cas.genome import Genome, decode, decode_vectors
+from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.scenarios import training_cases
 
 
@@ -63,21 +65,25 @@ def main() -> None:
     x0 = np.tile(ev.x0[rep], (len(full), 1))
     xs = np.tile(ev.xs[rep], (len(full), 1))
     plant = np.ones(eng.nplant)
+    os.environ["GFLQR_CAS_NATIVE"] = "0"
+    portable = Engine(ClosedLoop.gflqr(system, shape), threads=eng.threads)
+    del os.environ["GFLQR_CAS_NATIVE"]
 
-    def before() -> np.ndarray:
-        vecs = np.array([decode(shape, row).to_vector() for row in full])
-        ctrl_rows = np.repeat(vecs, n_cases, axis=0)
+    def pieces(engine: Engine, ctrl_rows: np.ndarray) -> np.ndarray:
         n = len(x0)
-        t = eng.threads
-        pieces = t * PIECES_PER_THREAD
-        chunk = -(-n // pieces)
+        t = engine.threads
+        chunk = -(-n // (t * PIECES_PER_THREAD))
         bounds = [*range(0, n, chunk), n]
         parts = [
             (x0[a:b], xs[a:b], ctrl_rows[a:b], np.tile(plant, (b - a, 1)))
             for a, b in itertools.pairwise(bounds)
         ]
         with ThreadPoolExecutor(max_workers=t) as pool:
-            return concat(pool.map(lambda p: eng.run_chunk(*p), parts)).cost
+            return concat(pool.map(lambda p: engine.run_chunk(*p), parts)).cost
+
+    def before() -> np.ndarray:
+        vecs = np.array([decode(shape, row).to_vector() for row in full])
+        return pieces(portable, np.repeat(vecs, n_cases, axis=0))
 
     def now() -> np.ndarray:
         return ev(full)
@@ -109,6 +115,19 @@ def main() -> None:
         d_now.append(time.perf_counter() - t1)
     b, n = statistics.median(d_before), statistics.median(d_now)
     print(f"decode  before: {b * 1e3:.2f} ms  now: {n * 1e3:.3f} ms  before/now: {b / n:.0f}")
+    rows = np.repeat(decode_vectors(shape, full), n_cases, axis=0)
+    same = pieces(portable, rows).tobytes() == pieces(eng, rows).tobytes()
+    e_port, e_nat = [], []
+    for _ in range(args.repeats):
+        for engine, out in ((portable, e_port), (eng, e_nat)):
+            t0 = time.perf_counter()
+            pieces(engine, rows)
+            out.append(time.perf_counter() - t0)
+    b, n = statistics.median(e_port), statistics.median(e_nat)
+    print(
+        f"engine  portable: {b * 1e3:.1f} ms  native: {n * 1e3:.1f} ms  portable/native: "
+        f"{b / n:.2f} (costs identical bit for bit: {same})"
+    )
 
 
 if __name__ == "__main__":

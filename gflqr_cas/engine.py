@@ -18,6 +18,7 @@ worker compiles (or finds in its own cache) the same library and runs the same l
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import itertools
 import os
@@ -41,6 +42,13 @@ from .loop import BatchResult, ClosedLoop, RunSettings
 #: Flags: optimised, but no fast-math and no FMA contraction, so the compiled engine,
 #: the CasADi VM and the FMU round identically.
 CFLAGS = ("-O3", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+#: Added for the engine alone: code for the processor that builds it. The engine's
+#: library lives in this machine's cache (an FMU, which travels, gets CFLAGS only).
+#: Without fast-math or FMA contraction the wider instructions round as the scalar
+#: ones, so the results are the same bit for bit (tests/test_golden.py pins them),
+#: 12 to 15 % faster (docs/design.md, "Keeping both cores busy"). Set
+#: ``GFLQR_CAS_NATIVE=0`` to build portable libraries.
+NATIVE_FLAGS = ("-march=native",)
 
 _COL_STATUS, _COL_STEPS, _COL_TS, _COL_COST, _COL_IAC = range(5)
 
@@ -77,17 +85,48 @@ def _rename(f: ca.Function, name: str) -> ca.Function:
     return ca.Function(name, f.sx_in(), f.call(f.sx_in()), f.name_in(), f.name_out())
 
 
+@functools.cache
+def native_target(compiler: str) -> str | None:
+    """What :data:`NATIVE_FLAGS` mean to ``compiler`` on this processor (the target
+    options its driver expands them to, as ``-v`` prints them), or None if it does
+    not take them. Part of the cache key: a cache shared between machines (a network
+    home, a copied image) never hands one a library built for another's processor."""
+    try:
+        proc = subprocess.run(
+            [compiler, *NATIVE_FLAGS, "-E", "-v", "-x", "c", "-"],
+            input="",
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return proc.stderr if proc.returncode == 0 else None
+
+
 def compile_library(
-    source: str, compiler: str | None = None, flags: Sequence[str] = CFLAGS
+    source: str,
+    compiler: str | None = None,
+    flags: Sequence[str] = CFLAGS,
+    *,
+    native: bool = False,
 ) -> Path:
     """Compile ``source`` into a shared library, reusing a cached build of the same source.
 
-    The cache key is the SHA-256 of source, compiler path and flags. Builds are
+    With ``native`` (and unless ``GFLQR_CAS_NATIVE=0``), :data:`NATIVE_FLAGS` are added
+    where the compiler takes them. The cache key is the SHA-256 of source, compiler
+    path, flags and, with native flags, what they mean on this processor. Builds are
     written to a temporary name and renamed, so concurrent builders never see a
     half-written library.
     """
     cc = compiler or find_compiler()
-    key = hashlib.sha256("\0".join([source, cc, *flags]).encode()).hexdigest()[:24]
+    target = None
+    if native and os.environ.get("GFLQR_CAS_NATIVE", "1") != "0":
+        target = native_target(cc)
+    if target is not None:
+        flags = (*flags, *NATIVE_FLAGS)
+    parts = [source, cc, *flags] + ([target] if target is not None else [])
+    key = hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
     out_dir = cache_dir() / "engine"
     lib = out_dir / f"gflqr_{key}.so"
     if lib.is_file():
@@ -103,6 +142,9 @@ def compile_library(
             text=True,
         )
         if proc.returncode != 0:
+            if target is not None:
+                # A compiler that names a target it cannot build for: the portable build.
+                return compile_library(source, cc, flags[: len(flags) - len(NATIVE_FLAGS)])
             raise ToolchainError(
                 f"compiling the rollout engine with {cc} failed:\n{proc.stderr.strip()[:2000]}"
             )
@@ -187,7 +229,7 @@ class Engine:
         self._tau0 = np.ascontiguousarray(settings.initial_torque, dtype=float)
         self.max_run = settings.max_run
         self.threads = threads or os.cpu_count() or 1
-        self.library_path = compile_library(source)
+        self.library_path = compile_library(source, native=True)
         self._load()
         s = settings.sim
         # Kept on the engine: the struct points into these arrays.

@@ -187,3 +187,54 @@ def test_library_of_another_version_is_refused(system, lqr_setup, monkeypatch) -
     monkeypatch.setattr(Engine, "_ncol", property(lambda self: wrong))
     with pytest.raises(ToolchainError, match="built from another version"):
         Engine(loop)
+
+
+def test_native_and_portable_engines_agree_bit_for_bit(system, monkeypatch) -> None:
+    # The engine is built for this processor (engine.NATIVE_FLAGS); without fast-math or
+    # FMA contraction its wider instructions must round as the portable build's.
+    from gflqr_cas.fuzzy import TreeShape
+    from gflqr_cas.genome import decode_vectors, random_genes
+
+    cc = engine_mod.find_compiler()
+    if engine_mod.native_target(cc) is None:
+        pytest.skip(f"{cc} takes no {engine_mod.NATIVE_FLAGS}")
+    shape = TreeShape()
+    loop = ClosedLoop.gflqr(system, shape)
+    native = Engine(loop, threads=2)
+    monkeypatch.setenv("GFLQR_CAS_NATIVE", "0")
+    portable = Engine(loop, threads=2)
+    assert native.library_path != portable.library_path
+    rng = np.random.default_rng(8)
+    trees = decode_vectors(shape, np.array([random_genes(shape, rng) for _ in range(6)]))
+    x0, xs = case_arrays(training_cases())
+    n = len(x0)
+    args = (np.tile(x0, (6, 1)), np.tile(xs, (6, 1)), np.repeat(trees, n, axis=0))
+    plant = parameter_draws(6 * n, 0.10, seed=1)
+    a, b = native.run(*args, plant), portable.run(*args, plant)
+    assert len(set(a.steps.tolist())) > 10
+    for name in ("status", "steps", "ts", "cost", "iac", "tau_var", "cold_solves", "cost_smooth"):
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+
+
+def test_native_builds_are_keyed_by_the_processor(monkeypatch, tmp_path) -> None:
+    # A cache shared between machines must not hand one a library built for another's
+    # processor: what -march=native means here is part of the key; GFLQR_CAS_NATIVE=0
+    # (or a compiler without the flag) builds the portable library.
+    monkeypatch.setenv("GFLQR_CAS_CACHE", str(tmp_path))
+    src = "int gf_probe(void) { return 7; }\n"
+    cc = engine_mod.find_compiler()
+    portable = engine_mod.compile_library(src, cc)
+    seen = {}
+    for cpu in ("cpu-a", "cpu-b"):
+        monkeypatch.setattr(engine_mod, "native_target", lambda c, cpu=cpu: cpu)
+        seen[cpu] = engine_mod.compile_library(src, cc, native=True)
+    assert len({portable, *seen.values()}) == 3
+    monkeypatch.setenv("GFLQR_CAS_NATIVE", "0")
+    assert engine_mod.compile_library(src, cc, native=True) == portable
+    monkeypatch.delenv("GFLQR_CAS_NATIVE")
+    monkeypatch.setattr(engine_mod, "native_target", lambda c: None)
+    assert engine_mod.compile_library(src, cc, native=True) == portable
+    # A target the compiler names but cannot build for: the portable library, no error.
+    monkeypatch.setattr(engine_mod, "native_target", lambda c: "cpu-c")
+    monkeypatch.setattr(engine_mod, "NATIVE_FLAGS", ("-march=no-such-cpu-xyz",))
+    assert engine_mod.compile_library(src, cc, native=True) == portable
