@@ -42,13 +42,14 @@ from .loop import BatchResult, ClosedLoop, RunSettings
 #: Flags: optimised, but no fast-math and no FMA contraction, so the compiled engine,
 #: the CasADi VM and the FMU round identically.
 CFLAGS = ("-O3", "-std=c99", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
-#: Added for the engine alone: code for the processor that builds it. The engine's
-#: library lives in this machine's cache (an FMU, which travels, gets CFLAGS only).
-#: Without fast-math or FMA contraction the wider instructions round as the scalar
-#: ones, so the results are the same bit for bit (tests/test_golden.py pins them),
-#: 12 to 15 % faster (docs/design.md, "Keeping both cores busy"). Set
+#: Added for the engine alone: code for the processor that builds it, and ``sqrt``
+#: inlined without setting ``errno`` (the same values). The engine's library lives in
+#: this machine's cache (an FMU, which travels, gets CFLAGS only). Without fast-math or
+#: FMA contraction the wider instructions round as the scalar ones, so the results
+#: are the same bit for bit (tests/test_engine.py, tests/test_golden.py), 1.1 to 1.2
+#: times as fast (docs/design.md, "Keeping both cores busy"). Set
 #: ``GFLQR_CAS_NATIVE=0`` to build portable libraries.
-NATIVE_FLAGS = ("-march=native",)
+NATIVE_FLAGS = ("-march=native", "-fno-math-errno")
 
 _COL_STATUS, _COL_STEPS, _COL_TS, _COL_COST, _COL_IAC = range(5)
 
