@@ -246,7 +246,7 @@ def decode_vectors(shape: TreeShape, genes: ArrayLike) -> FloatArray:
 
     Row ``i`` is ``decode(shape, genes[i]).to_vector()``, value for value, without a
     :class:`TreeParams` per row: the training loop decodes every chromosome it scores
-    (about 420,000 in a default run), and the per-row path cost about 0.2 ms each,
+    (about 420,000 in a default run), and the per-row path costs about 50 µs each,
     time in which the engine's threads wait.
 
     Raises
