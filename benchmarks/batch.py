@@ -21,19 +21,17 @@ decode alone both ways and the engine alone both ways (the parts that changed).
 from __future__ import annotations
 
 import argparse
-import itertools
 import os
 import statistics
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from gflqr_cas.artifacts import load_controller
 from gflqr_cas.baseline import compute_baseline
 from gflqr_cas.dynamics import build_system
-from gflqr_cas.engine import Engine, concat
-from gflqr_cas.fitness import PIECES_PER_THREAD, Evaluator
+from gflqr_cas.engine import Engine
+from gflqr_cas.fitness import Evaluator
 from gflqr_cas.genome import Genome, decode, decode_vectors
 from gflqr_cas.loop import ClosedLoop
 from gflqr_cas.scenarios import training_cases
@@ -70,16 +68,9 @@ def main() -> None:
     del os.environ["GFLQR_CAS_NATIVE"]
 
     def pieces(engine: Engine, ctrl_rows: np.ndarray) -> np.ndarray:
-        n = len(x0)
-        t = engine.threads
-        chunk = -(-n // (t * PIECES_PER_THREAD))
-        bounds = [*range(0, n, chunk), n]
-        parts = [
-            (x0[a:b], xs[a:b], ctrl_rows[a:b], np.tile(plant, (b - a, 1)))
-            for a, b in itertools.pairwise(bounds)
-        ]
-        with ThreadPoolExecutor(max_workers=t) as pool:
-            return concat(pool.map(lambda p: engine.run_chunk(*p), parts)).cost
+        # The runs as the Evaluator hands them to an engine (its piece size).
+        chunk = ev._piece_size(len(x0), engine.threads)
+        return engine.run(x0, xs, ctrl_rows, plant, chunk=chunk).cost
 
     def before() -> np.ndarray:
         vecs = np.array([decode(shape, row).to_vector() for row in full])

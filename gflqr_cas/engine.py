@@ -121,11 +121,12 @@ def compile_library(
     half-written library.
     """
     cc = compiler or find_compiler()
+    portable = tuple(flags)
     target = None
     if native and os.environ.get("GFLQR_CAS_NATIVE", "1") != "0":
         target = native_target(cc)
     if target is not None:
-        flags = (*flags, *NATIVE_FLAGS)
+        flags = (*portable, *NATIVE_FLAGS)
     parts = [source, cc, *flags] + ([target] if target is not None else [])
     key = hashlib.sha256("\0".join(parts).encode()).hexdigest()[:24]
     out_dir = cache_dir() / "engine"
@@ -145,7 +146,7 @@ def compile_library(
         if proc.returncode != 0:
             if target is not None:
                 # A compiler that names a target it cannot build for: the portable build.
-                return compile_library(source, cc, flags[: len(flags) - len(NATIVE_FLAGS)])
+                return compile_library(source, cc, portable)
             raise ToolchainError(
                 f"compiling the rollout engine with {cc} failed:\n{proc.stderr.strip()[:2000]}"
             )

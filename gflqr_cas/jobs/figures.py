@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ArtifactError
 from ..paper import COMPARISON_CASE
-from ..runfiles import CMA_HISTORY
+from ..runfiles import CMA_HISTORY, HISTORY
 from .common import controller_and_system, input_dir, output_dir
 
 #: Figure names in the order they are made, and their files.
@@ -96,7 +96,7 @@ def history_file(run_dir: Path, controller_path: str | Path) -> Path | None:
     """A run's training history: ``history.csv`` of a run directory, or beside a
     shipped controller ``<name>.json`` its ``<name>_history.csv`` (as in ``models/``)."""
     for candidate in (
-        run_dir / "history.csv",
+        run_dir / HISTORY,
         run_dir / f"{Path(controller_path).stem}_history.csv",
     ):
         if candidate.is_file():
@@ -183,8 +183,8 @@ def figures(
     )
     # The run's figures: its history, and its CMA-ES stage when it had one.
     for name, find, draw, missing in (
-        ("history", history_file, plots.plot_training_history, "history.csv"),
-        ("cma", cma_history_file, plots.plot_cma_stage, "cma_history.csv"),
+        ("history", history_file, plots.plot_training_history, HISTORY),
+        ("cma", cma_history_file, plots.plot_cma_stage, CMA_HISTORY),
     ):
         source = find(run, controller_path) if run is not None else None
         if source is not None and run is not None:
