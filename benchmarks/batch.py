@@ -1,9 +1,10 @@
 """One training batch scored two ways: the scoring path of before session 10 and now.
 
-Run by hand (not in CI): ``python benchmarks/batch.py [--candidates 18] [--repeats 15]``.
+Run by hand (not in CI): ``python benchmarks/batch.py [--candidates 34] [--repeats 15]``.
 
-The default run scores about 420,000 chromosomes in batches of 18 to 36 (one CMA-ES
-iteration each), on the 40 mirror-class cases. This times one such batch, candidates
+The default run scores about 420,000 chromosomes in batches of 34 and 68 (one CMA-ES
+iteration each: ``cma``'s default population for the odd genome is 34, two instances
+in the race's first half), on the 40 mirror-class cases. This times one such batch, candidates
 drawn around the shipped default controller as a converging CMA-ES draws them (a few
 genes moved by a level or two, some bounds moved further), through
 
@@ -39,7 +40,9 @@ from gflqr_cas.scenarios import training_cases
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--candidates", type=int, default=18, help="chromosomes per batch (18)")
+    ap.add_argument(
+        "--candidates", type=int, default=34, help="chromosomes per batch (34: one iteration)"
+    )
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--controller", default="models/gflqr_planar2dof_default.json")
     ap.add_argument("--seed", type=int, default=0)

@@ -302,7 +302,9 @@ def cma_search(
         ``seed * 1000 + 100 i + r + 1``): the stage is a deterministic function of its
         arguments.
     popsize : int
-        Population of each instance; 0 for ``cma``'s default ``4 + 3 ln n``.
+        Population of each instance; 0 for ``cma``'s default, which with integer
+        variables is ``6 + 3 (ln n + ln n_int)`` (34 for the odd genome's 116 genes,
+        108 of them integer).
     sigma : float
         Initial step size, as a fraction of each gene's range.
     keep : int
