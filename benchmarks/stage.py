@@ -57,14 +57,10 @@ def main() -> None:
     args = ap.parse_args()
     system = build_system()
     cases = training_cases()
-    shape = tree_shape("paper")
-    start = None
-    if args.start:
-        ctrl = load_controller(args.start, system)
-        shape = ctrl.shape
+    ctrl = load_controller(args.start, system) if args.start else None
+    shape = ctrl.shape if ctrl is not None else tree_shape("paper")
     genome = Genome(shape, "odd")
-    if args.start:
-        start = genome.reduce(np.asarray(ctrl.genes, dtype=np.int64))[0]
+    start = None if ctrl is None else genome.reduce(np.asarray(ctrl.genes, dtype=np.int64))[0]
     ev = Evaluator(system, shape, cases, compute_baseline(system, cases), mirror=True)
     steps: list[np.ndarray] = []
     settled: list[np.ndarray] = []
@@ -77,7 +73,7 @@ def main() -> None:
         scoring[0] += time.perf_counter() - t0
         for res, _column, _n in parts:
             steps.append(np.asarray(res.steps, dtype=np.int64))
-            settled.append(np.asarray(res.status) == 0)
+            settled.append(res.success)
         return scores
 
     # The split path must score as the Evaluator does, bit for bit.
